@@ -1,0 +1,1 @@
+"""Dataset generation: relations, instructions, episodes, expert trajectories, QA, Parquet I/O."""

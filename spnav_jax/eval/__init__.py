@@ -1,0 +1,1 @@
+"""Evaluation: metrics, agents, the batched runner and reports."""

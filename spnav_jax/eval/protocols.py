@@ -1,0 +1,129 @@
+"""The types the evaluation runner exchanges with reasoners and pointers.
+
+They live in ``spnav_jax`` so the runner needs no torch; ``spnav_vlm`` implements the protocols.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal, Protocol, runtime_checkable
+
+import numpy as np
+
+__all__ = [
+    "RELATIONS",
+    "GOAL_KINDS",
+    "GoalStatus",
+    "PointStatus",
+    "GoalDescription",
+    "PointResult",
+    "Reasoner",
+    "Pointer",
+]
+
+RELATIONS: tuple[str, ...] = (
+    "left_of",
+    "right_of",
+    "above",
+    "below",
+    "near",
+    "next_to",
+    "in_front_of",
+    "behind",
+    "closer",
+    "farther",
+)
+GOAL_KINDS: tuple[str, ...] = ("object", "area")
+
+GoalStatus = Literal["ok", "no_goal"]
+PointStatus = Literal["ok", "no_point", "parse_error", "not_found"]
+
+
+@dataclasses.dataclass(frozen=True)
+class GoalDescription:
+    """What a reasoner extracts from an instruction.
+
+    Attributes:
+      kind: "object" (SpON) or "area" (SpAN).
+      target: an AI2-THOR objectType, or None (always None for an area).
+      relation: one of :data:`RELATIONS`, or None.
+      reference: the objectType the relation refers to, or None.
+      text: the goal phrase handed to the pointer, e.g. "the open space left of the sofa".
+      confidence: in [0, 1]; 0 when ``status == "no_goal"``.
+      status: "ok", or "no_goal" when nothing could be extracted.
+    """
+
+    kind: str
+    target: str | None = None
+    relation: str | None = None
+    reference: str | None = None
+    text: str = ""
+    confidence: float = 1.0
+    status: GoalStatus = "ok"
+
+    def __post_init__(self) -> None:
+        if self.kind not in GOAL_KINDS:
+            raise ValueError(f"kind must be one of {GOAL_KINDS}, got {self.kind!r}")
+        if self.relation is not None and self.relation not in RELATIONS:
+            raise ValueError(f"relation must be one of {RELATIONS} or None, got {self.relation!r}")
+        if not 0.0 <= float(self.confidence) <= 1.0:
+            raise ValueError(f"confidence must lie in [0, 1], got {self.confidence}")
+        if self.status not in ("ok", "no_goal"):
+            raise ValueError(f"status must be 'ok' or 'no_goal', got {self.status!r}")
+
+    @classmethod
+    def no_goal(cls, text: str = "") -> GoalDescription:
+        """The defined result for an instruction nothing could be extracted from."""
+        return cls(kind="object", text=text, confidence=0.0, status="no_goal")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> GoalDescription:
+        fields = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in fields})
+
+
+@dataclasses.dataclass(frozen=True)
+class PointResult:
+    """A pointer's answer: pixel points (u right, v down) in the image it was given.
+
+    Attributes:
+      points_uv: float array ``[N, 2]`` of pixel coordinates, best first; ``N == 0`` unless
+        ``status == "ok"``.
+      status: "ok", or why there is no point ("no_point", "parse_error", "not_found").
+    """
+
+    points_uv: np.ndarray
+    status: PointStatus = "ok"
+
+    def __post_init__(self) -> None:
+        pts = np.asarray(self.points_uv, dtype=np.float32).reshape(-1, 2)
+        object.__setattr__(self, "points_uv", pts)
+        if self.status == "ok" and len(pts) == 0:
+            raise ValueError("a PointResult with status 'ok' needs at least one point")
+
+    @classmethod
+    def failed(cls, status: PointStatus) -> PointResult:
+        return cls(np.zeros((0, 2), np.float32), status)
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+
+@runtime_checkable
+class Reasoner(Protocol):
+    """Instruction -> goal description. ``categories``: objectTypes that may occur."""
+
+    def __call__(
+        self, instruction: str, categories: list[str] | None = None
+    ) -> GoalDescription: ...
+
+
+@runtime_checkable
+class Pointer(Protocol):
+    """RGB observation ``[H, W, 3]`` uint8 and a goal -> pointed pixels."""
+
+    def __call__(self, rgb: np.ndarray, goal: GoalDescription) -> PointResult: ...

@@ -1,0 +1,1 @@
+"""spnav_vlm: torch + transformers reasoners, category grounding and NaviPoint pointers."""
