@@ -313,6 +313,9 @@ def object_instruction(
     paraphrase: Paraphraser | None = None,
 ) -> Instruction:
     """A SpON instruction for the triplet; ``rng`` picks template, synonyms and phrasing."""
+    for name in (target_type, reference_type):
+        if name not in SYNONYMS:
+            raise KeyError(f"no synonyms for object type {name!r}")
     compare = relation in COMPARATIVES
     if not compare and relation not in OBJECT_RELATION_PHRASES:
         known = ", ".join([*OBJECT_RELATION_PHRASES, *COMPARATIVES])

@@ -1,0 +1,109 @@
+"""Instructions: enough templates, every template renders, the text names the goal it stores."""
+
+import re
+
+import numpy as np
+import pytest
+
+from spnav_jax.data import instructions as I
+from spnav_jax.data.vocab import SYNONYMS
+
+
+def _mentions(text: str, object_type: str) -> bool:
+    low = text.lower()
+    return any(re.search(rf"\b{re.escape(s)}\b", low) for s in SYNONYMS[object_type])
+
+
+def test_at_least_50_templates_per_task():
+    assert I.template_count("object") >= 50
+    assert I.template_count("area") >= 50
+    with pytest.raises(ValueError, match="kind"):
+        I.template_count("room")
+
+
+def test_every_spon_template_renders_and_names_its_goal():
+    rng = np.random.default_rng(0)
+    cases = [
+        ("Mug", "left_of", "Laptop"),
+        ("Chair", "closer", "Chair"),
+        ("DiningTable", "farther", "DiningTable"),
+        ("Sofa", "next_to", "FloorLamp"),
+        ("CoffeeTable", "in_front_of", "Sofa"),
+        ("HousePlant", "near", "Window"),
+        ("Television", "above", "TVStand"),
+        ("Door", "right_of", "Painting"),
+        ("Window", "behind", "Bed"),
+        ("FloorLamp", "right_of", "Dresser"),
+        ("GarbageCan", "near", "Fridge"),
+        ("Fridge", "left_of", "CounterTop"),
+        ("Pillow", "above", "Bed"),
+        ("Book", "below", "Mug"),
+        ("Mug", "farther", "Mug"),
+        ("StoveBurner", "next_to", "Sink"),
+        ("Microwave", "above", "CounterTop"),
+        ("Painting", "above", "Sofa"),
+    ]
+    used = set()
+    for _ in range(150):
+        for target, rel, ref in cases:
+            ins = I.object_instruction(target, rel, ref, 7, 9, rng)
+            used.add(ins.template_id)
+            assert "{" not in ins.text and "}" not in ins.text
+            assert ins.text[0].isupper()
+            assert (ins.kind, ins.target_type, ins.relation, ins.reference_type) == (
+                "object",
+                target,
+                rel,
+                ref,
+            )
+            assert (ins.target_instance, ins.reference_instance) == (7, 9)
+            assert _mentions(ins.text, target), ins.text
+            assert _mentions(ins.goal_text, target)
+            if rel in ("closer", "farther"):
+                assert any(a in ins.text.lower() for a in I.COMPARATIVES[rel]), ins.text
+            else:
+                assert _mentions(ins.text, ref), ins.text
+                assert any(p in ins.text.lower() for p in I.OBJECT_RELATION_PHRASES[rel])
+            g = ins.goal_description()
+            assert g.kind == "object" and g.target == target and g.text == ins.goal_text
+    assert used == set(range(I.template_count("object")))
+
+
+def test_every_span_template_renders():
+    rng = np.random.default_rng(1)
+    used = set()
+    for _ in range(400):
+        rel = str(rng.choice(list(I.AREA_RELATION_PHRASES)))
+        ins = I.area_instruction(rel, "Sofa", 4, rng)
+        used.add(ins.template_id)
+        assert "{" not in ins.text
+        assert ins.kind == "area" and ins.target_type is None and ins.target_instance == -1
+        assert ins.reference_instance == 4 and _mentions(ins.text, "Sofa")
+        assert any(p in ins.text.lower() for p in I.AREA_RELATION_PHRASES[rel]), ins.text
+    assert used == set(range(I.template_count("area")))
+
+
+def test_same_rng_same_instruction_and_paraphrase_hook():
+    a = I.object_instruction("Mug", "left_of", "Laptop", 1, 2, np.random.default_rng(5))
+    b = I.object_instruction("Mug", "left_of", "Laptop", 1, 2, np.random.default_rng(5))
+    assert a == b
+    seen = []
+
+    def shout(text, ins):
+        seen.append(ins.target_type)
+        return text.upper()
+
+    c = I.object_instruction("Mug", "left_of", "Laptop", 1, 2, np.random.default_rng(5), shout)
+    assert c.text == a.text.upper() and c.goal_text == a.goal_text and seen == ["Mug"]
+
+
+def test_bad_input_names_it():
+    rng = np.random.default_rng(0)
+    with pytest.raises(ValueError, match="sideways"):
+        I.object_instruction("Mug", "sideways", "Laptop", 1, 2, rng)
+    with pytest.raises(ValueError, match="one type"):
+        I.object_instruction("Mug", "closer", "Laptop", 1, 2, rng)
+    with pytest.raises(ValueError, match="above"):
+        I.area_instruction("above", "Sofa", 1, rng)
+    with pytest.raises(KeyError, match="Unicorn"):
+        I.object_instruction("Unicorn", "near", "Sofa", 1, 2, rng)
