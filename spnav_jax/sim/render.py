@@ -91,10 +91,10 @@ def _nearest_box(arrays: SceneArrays, origin, inv, chunk: int) -> jax.Array:
     best = jnp.full(inv.shape[:1], _INT_MAX, jnp.int32)
     for k in range(n_pad // chunk):
         sl = slice(k * chunk, (k + 1) * chunk)
-        l, h = lo[sl], hi[sl]
-        tx1, tx2 = l[:, 0:1] * ix[None], h[:, 0:1] * ix[None]
-        ty1, ty2 = l[:, 1:2] * iy[None], h[:, 1:2] * iy[None]
-        tz1, tz2 = l[:, 2:3] * iz[None], h[:, 2:3] * iz[None]
+        bl, bh = lo[sl], hi[sl]
+        tx1, tx2 = bl[:, 0:1] * ix[None], bh[:, 0:1] * ix[None]
+        ty1, ty2 = bl[:, 1:2] * iy[None], bh[:, 1:2] * iy[None]
+        tz1, tz2 = bl[:, 2:3] * iz[None], bh[:, 2:3] * iz[None]
         tnear = jnp.maximum(
             jnp.maximum(jnp.minimum(tx1, tx2), jnp.minimum(ty1, ty2)), jnp.minimum(tz1, tz2)
         )
@@ -182,7 +182,7 @@ def render_batch(
     chunk: int = 32,
     group: int = 4,
 ) -> Observation:
-    """Render ``B`` frames: poses with ``[B]`` leaves; arrays shared (``[N, ...]``) or ``[B, N, ...]``.
+    """Render ``B`` frames: ``[B]`` poses; arrays shared ``[N, ...]`` or per frame ``[B, N, ...]``.
 
     Cameras are rendered ``group`` at a time (vmap inside ``lax.map``); B need not be a multiple
     of ``group`` (the batch is padded and the padding dropped). Returns ``[B, ...]`` leaves.
