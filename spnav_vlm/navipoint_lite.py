@@ -1,18 +1,19 @@
 """NaviPoint-lite: a small text-conditioned pointing network that trains on a CPU.
 
-The paper's NaviPoint is a fine-tuned Qwen2.5-VL-7B. NaviPoint-lite keeps its interface (RGB observation
-and goal phrase in, pixel points out) with a ~1M-parameter convolutional encoder-decoder:
+The paper's NaviPoint is a fine-tuned Qwen2.5-VL-7B. NaviPoint-lite keeps its interface (RGB
+observation and goal phrase in, pixel points out) with a ~1M-parameter conv encoder-decoder:
 
-- image: RGB resized to ``image_size`` x ``image_size`` plus two coordinate channels (CoordConv), so
-  "left" and "right" are expressible by position;
-- text: MiniLM sentence embeddings of the whole goal phrase, of its target part and of its reference part
-  (the phrase split at its spatial-relation words), plus a one-hot of the relation and of the goal kind.
-  Whole-sentence MiniLM vectors of "left of the sofa" and "right of the sofa" have cosine ~0.93, so the
-  relation is also given explicitly; it is parsed from the text (:func:`parse_relation`) so that training
-  (which only has text) and inference see the same features;
-- conditioning: FiLM (per-channel scale and shift from the text features) after every stage;
-- output: a heatmap ``[heatmap_size, heatmap_size]`` of logits; a softmax over its pixels is the pointing
-  distribution, its peaks (non-maximum suppressed) are the pointed pixels.
+- image: RGB resized to ``image_size`` x ``image_size`` plus two coordinate channels (CoordConv),
+  so "left" and "right" are expressible by position;
+- text: MiniLM sentence embeddings of the whole goal phrase, of its target part and of its
+  reference part (the phrase split at its spatial-relation words), plus one-hots of the relation
+  and of the goal kind. Whole-sentence MiniLM vectors of "left of the sofa" and "right of the
+  sofa" have cosine ~0.93, so the relation is also given explicitly; it is parsed from the text
+  (:func:`parse_relation`) so that training (which only has text) and inference see the same;
+- conditioning: FiLM (per-channel scale and shift from the text features) after every stage, and
+  a text query dotted with the last feature map;
+- output: a heatmap ``[heatmap_size, heatmap_size]`` of logits; a softmax over its pixels is the
+  pointing distribution, its peaks (non-maximum suppressed) are the pointed pixels.
 
 :class:`NaviPointLitePointer` implements :class:`spnav_jax.eval.protocols.Pointer`.
 """
@@ -94,7 +95,7 @@ def default_checkpoint_dir() -> Path:
 
 
 def goal_phrase(goal: GoalDescription) -> str:
-    """The text the pointer reads: ``goal.text``, else a phrase built from target/relation/reference.
+    """The text the pointer reads: ``goal.text``, else a phrase from target/relation/reference.
 
     Raises:
       ValueError: when the goal has neither text nor a target/reference to build one from.
@@ -123,7 +124,7 @@ def _type_words(object_type: str) -> str:
 
 
 def parse_relation(text: str) -> tuple[str | None, int, int]:
-    """The first spatial-relation phrase in ``text``: (relation or None, start, end) character offsets."""
+    """The first spatial-relation phrase in ``text``: (relation or None, start, end offsets)."""
     m = _RELATION_RE.search(text)
     if m is None:
         return None, len(text), len(text)
@@ -388,7 +389,7 @@ def heatmap_peaks(logits: torch.Tensor, top_k: int, nms_radius: int = 3) -> np.n
 
 
 def save_checkpoint(model: NaviPointLite, out_dir: str | Path, extra: dict | None = None) -> Path:
-    """Write ``model.safetensors`` and ``config.json`` (plus ``extra`` metadata) into ``out_dir``."""
+    """Write ``model.safetensors`` and ``config.json`` (with ``extra`` metadata) into a dir."""
     from safetensors.torch import save_file
 
     out = Path(out_dir)

@@ -3,7 +3,7 @@
 ``python -m spnav_vlm.train_lite --data DIR --out DIR [--val DIR] [--epochs N] [--batch B] [--lr LR]
 [--seed S] [--resume] [--max-minutes M] [--threads T]``
 
-Each epoch writes ``model.safetensors`` + ``config.json`` (what :class:`NaviPointLitePointer` loads),
+Each epoch writes ``model.safetensors`` + ``config.json`` (what ``NaviPointLitePointer`` loads),
 ``train_state.pt`` (optimizer, step, RNG: what ``--resume`` continues from) and ``metrics.json``
 (validation pointing accuracy, mean distance, and the image-centre baseline on the same pairs).
 
