@@ -1,0 +1,464 @@
+"""Reasoners: a high-level instruction -> :class:`GoalDescription`.
+
+- :class:`RuleReasoner`: offline, no model but the (optional) MiniLM grounder; parses free English.
+- :class:`TransformersReasoner`: any local chat model (LLM or VLM) through transformers.
+- :class:`OpenAIReasoner`: an OpenAI-compatible ``/v1/chat/completions`` endpoint (stdlib urllib).
+
+All three return :meth:`GoalDescription.no_goal` instead of raising when nothing can be extracted.
+
+Conventions of the goal descriptions they produce:
+
+- An object goal with a relation but no named reference ("the left chair", "the closer mug") is
+  relative to the other instances of the target's own type: ``reference == target``.
+- An area goal with no named reference keeps ``reference=None``.
+- "wait / meet / stay ..." at an object ("wait for me by the sofa") is the area ``near`` it.
+- "put X on Y" aims at Y; "put X next to Y" at the area ``next_to`` Y.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import re
+import time
+import urllib.error
+import urllib.request
+from collections.abc import Sequence
+from typing import Any
+
+from spnav_jax.data.vocab import OBJECT_TYPES
+from spnav_jax.eval.protocols import RELATIONS, GoalDescription
+from spnav_vlm import rule_parse as rp
+from spnav_vlm.grounding import Grounder, Grounding
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "RuleReasoner",
+    "TransformersReasoner",
+    "OpenAIReasoner",
+    "SYSTEM_PROMPT",
+    "build_messages",
+    "extract_json",
+    "goal_from_json",
+]
+
+_INTENT_CONFIDENCE = {"none": 0.85, "go": 1.0, "fetch": 1.0, "wait": 1.0, "sit": 1.0, "put": 1.0}
+
+
+class RuleReasoner:
+    """Offline rule-based reasoner (see :mod:`spnav_vlm.rule_parse` for the patterns).
+
+    Args:
+      grounder: phrase -> objectType; default a synonym-only :class:`Grounder` (pass
+        ``Grounder(MiniLMEncoder())`` for embedding fallback on unknown words).
+    """
+
+    def __init__(self, grounder: Grounder | None = None) -> None:
+        self.grounder = grounder if grounder is not None else Grounder(None)
+
+    def __call__(self, instruction: str, categories: list[str] | None = None) -> GoalDescription:
+        try:
+            return self._parse(str(instruction), categories)
+        except Exception:  # a parser bug must not stop an evaluation: report no goal
+            log.exception("RuleReasoner failed on %r", instruction)
+            return GoalDescription.no_goal(str(instruction))
+
+    # -----------------------------------------------------------------------------------------
+    def _parse(self, instruction: str, categories: list[str] | None) -> GoalDescription:
+        norm = rp.normalise_instruction(instruction)
+        if not norm:
+            return GoalDescription.no_goal(instruction)
+        best: tuple[tuple, GoalDescription] | None = None
+        clauses = rp.split_clauses(norm)
+        for index, clause in enumerate(clauses):
+            goal = self._parse_clause(clause, categories)
+            if goal is None:
+                continue
+            rank = (goal.confidence >= 0.5, goal.confidence, index)
+            if best is None or rank > best[0]:
+                best = (rank, goal)
+        if best is None:
+            return GoalDescription.no_goal(instruction)
+        return best[1]
+
+    def _ground(self, phrase: str, categories: list[str] | None) -> Grounding:
+        phrase = re.sub(r"\b(?:one|ones)\b", " ", phrase)
+        return self.grounder(phrase, categories)
+
+    def _parse_clause(self, clause: str, categories: list[str] | None) -> GoalDescription | None:
+        c = rp.strip_intent(clause)
+        rest = c.rest
+        if not rest:
+            return None
+        rels = rp.find_relations(rest)
+        primary = None
+        if rels:
+            primary = max(rels, key=lambda r: (r.strength, -r.start))
+            if primary.strength <= 1 and rels[0].start == 0:
+                primary = None  # a lone weak "in"/"at" at the start is no relation
+        if primary is None:
+            target_phrase, ref_phrase = rp.trim_phrase(rest), None
+            text = target_phrase
+        else:
+            target_phrase = rest[: rels[0].start].strip()
+            nxt = [r for r in rels if r.start >= primary.end]
+            ref_end = nxt[0].start if nxt else len(rest)
+            ref_phrase = rp.trim_phrase(rest[primary.end : ref_end])
+            text = rest[: primary.end] + " " + ref_phrase
+            target_phrase = re.sub(r"\b(?:just|directly|somewhere|exactly)$", "", target_phrase)
+        relation = primary.relation if primary is not None else None
+        if primary is not None and primary.strength <= 1 and rp.is_room(ref_phrase or ""):
+            relation, ref_phrase = None, None  # "the sofa in the living room"
+        area = rp.area_noun(target_phrase)
+        target_g = self._ground(target_phrase, categories) if target_phrase else None
+        if area is not None and target_g is not None and target_g.ok:
+            # "tea area" is a CoffeeTable: an object synonym that covers the area word wins
+            spans = self.grounder.synonym_spans(target_phrase.split())
+            covered = any(area.split()[-1] in target_phrase.split()[i:j] for i, j, _ in spans)
+            if covered:
+                area = None
+        if area is not None and rp.is_room(target_phrase) and primary is None:
+            return None  # "the living room": a room, not a goal we can point at
+        self_rel = None
+        if area is None:
+            self_rel, stripped = rp.self_relation(target_phrase)
+            if self_rel is not None:
+                target_phrase = stripped
+                target_g = self._ground(target_phrase, categories) if target_phrase else None
+        ref_g = None
+        if ref_phrase:
+            if rp.is_pronoun_reference(ref_phrase):
+                ref_phrase = None
+                if relation in ("near", "next_to"):
+                    relation = "closer"
+            else:
+                ref_g = self._ground(ref_phrase, categories)
+                if not ref_g.ok:
+                    # "the mug on the left" after a weak prep: try the reference as a self relation
+                    srel, sref = rp.self_relation(ref_phrase)
+                    if srel is not None and rp.self_relation(ref_phrase)[1] in ("", "side"):
+                        relation, ref_phrase, ref_g = srel, None, None
+        target = target_g.object_type if target_g is not None and target_g.ok else None
+        reference = ref_g.object_type if ref_g is not None and ref_g.ok else None
+        scores = [g.score for g in (target_g, ref_g) if g is not None and g.ok]
+
+        if area is not None or (target is None and reference is not None and not target_phrase):
+            kind = "area"
+            target = None
+        else:
+            kind = "object"
+        if kind == "object" and c.intent == "wait" and target is not None:
+            if relation is None or relation in ("near", "next_to", "above"):
+                kind, relation, reference, target = "area", relation or "near", target, None
+                if relation == "above":
+                    relation = "near"
+        if relation is not None and reference is None:
+            if kind == "object" and target is not None:
+                reference = target  # relative to the target's own kind
+            elif kind == "object" and self_rel is None and ref_phrase:
+                relation = None
+        if self_rel is not None and relation is None:
+            relation = self_rel
+            reference = target if kind == "object" else None
+        elif self_rel is not None and kind == "object" and reference is None:
+            reference = target
+        if relation is not None and relation not in RELATIONS:  # pragma: no cover - table bug
+            relation = None
+        if kind == "object" and target is None and reference is None:
+            return None
+        if kind == "area" and area is None and reference is None:
+            return None
+        if kind == "area" and relation is None and reference is not None:
+            relation = "near"
+        confidence = min(scores) if scores else 0.5
+        if kind == "object" and target is None:
+            confidence *= 0.4
+        confidence *= _INTENT_CONFIDENCE.get(c.intent, 0.85)
+        if kind == "area" and rp.area_noun(text) is None:
+            if re.match(r"(?:the|your|my) ", text):  # "the left side of the sofa"
+                text = "on " + text
+            text = "the free space " + text
+        text = re.sub(r"\s+", " ", text).strip()
+        return GoalDescription(
+            kind=kind,
+            target=target,
+            relation=relation,
+            reference=reference,
+            text=text,
+            confidence=float(max(0.0, min(1.0, confidence))),
+        )
+
+
+# ---------------------------------------------------------------------------------------------
+# model-backed reasoners: a JSON goal from a chat model
+# ---------------------------------------------------------------------------------------------
+SYSTEM_PROMPT = (
+    "You turn a robot navigation instruction into a goal description. Reply with one JSON object "
+    'and nothing else: {"kind": "object" or "area", "target": <object type or null>, '
+    '"relation": <one of ' + ", ".join(RELATIONS) + ' or null>, "reference": <object type or '
+    'null>, "text": <the goal phrase, e.g. "the open space left of the sofa">}. "kind" is "area" '
+    "when the goal is a free place (open space, spot, around an object) and then target is null. "
+    "Object types must come from this list: {categories}."
+)
+
+
+def build_messages(instruction: str, categories: Sequence[str] | None) -> list[dict[str, str]]:
+    """Chat messages asking for the JSON goal of ``instruction``."""
+    cats = ", ".join(categories if categories is not None else OBJECT_TYPES)
+    return [
+        {"role": "system", "content": SYSTEM_PROMPT.replace("{categories}", cats)},
+        {"role": "user", "content": f"Instruction: {instruction}"},
+    ]
+
+
+def extract_json(text: str) -> dict | None:
+    """The first JSON object in messy model output (code fences, prose, single quotes), or None."""
+    if not isinstance(text, str):
+        return None
+    s = re.sub(r"```(?:json)?", " ", text)
+    for start in [m.start() for m in re.finditer(r"\{", s)]:
+        depth, in_str, esc, quote = 0, False, False, ""
+        for i in range(start, len(s)):
+            ch = s[i]
+            if in_str:
+                if esc:
+                    esc = False
+                elif ch == "\\":
+                    esc = True
+                elif ch == quote:
+                    in_str = False
+                continue
+            if ch in "\"'":
+                in_str, quote = True, ch
+            elif ch == "{":
+                depth += 1
+            elif ch == "}":
+                depth -= 1
+                if depth == 0:
+                    obj = _loads_lenient(s[start : i + 1])
+                    if isinstance(obj, dict):
+                        return obj
+                    break
+    return None
+
+
+def _loads_lenient(chunk: str) -> Any:
+    try:
+        return json.loads(chunk)
+    except (json.JSONDecodeError, ValueError):
+        pass
+    fixed = re.sub(r",\s*([}\]])", r"\1", chunk)  # trailing commas
+    fixed = re.sub(r"\bNone\b", "null", fixed)
+    fixed = re.sub(r"\bTrue\b", "true", re.sub(r"\bFalse\b", "false", fixed))
+    fixed = re.sub(r"'([^'\\]*)'", lambda m: json.dumps(m.group(1)), fixed)
+    try:
+        return json.loads(fixed)
+    except (json.JSONDecodeError, ValueError):
+        return None
+
+
+def _norm_relation(value: Any) -> str | None:
+    if not isinstance(value, str):
+        return None
+    v = re.sub(r"[\s\-]+", "_", value.strip().lower())
+    aliases = {
+        "left": "left_of",
+        "right": "right_of",
+        "on": "above",
+        "on_top_of": "above",
+        "under": "below",
+        "beside": "next_to",
+        "in_front": "in_front_of",
+        "front": "in_front_of",
+        "nearer": "closer",
+        "closest": "closer",
+        "further": "farther",
+        "farthest": "farther",
+        "close_to": "near",
+        "around": "near",
+    }
+    v = aliases.get(v, v)
+    return v if v in RELATIONS else None
+
+
+def goal_from_json(
+    obj: dict | None, instruction: str, grounder: Grounder, categories: Sequence[str] | None
+) -> GoalDescription:
+    """Validate a model's JSON goal; object names are grounded, bad fields become None."""
+    if not isinstance(obj, dict):
+        return GoalDescription.no_goal(instruction)
+    kind = str(obj.get("kind", "object")).strip().lower()
+    kind = kind if kind in ("object", "area") else "object"
+
+    def ground(v: Any) -> tuple[str | None, float]:
+        if not isinstance(v, str) or not v.strip() or v.strip().lower() in ("null", "none"):
+            return None, 1.0
+        allowed = list(categories) if categories is not None else list(OBJECT_TYPES)
+        if v in allowed:
+            return v, 1.0
+        g = grounder(v, categories)
+        return g.object_type, g.score
+
+    target, ts = ground(obj.get("target"))
+    reference, rs = ground(obj.get("reference"))
+    relation = _norm_relation(obj.get("relation"))
+    if kind == "area":
+        target = None
+    if kind == "object" and target is None and reference is None:
+        return GoalDescription.no_goal(instruction)
+    if kind == "area" and reference is None and relation is not None:
+        relation = None
+    text = obj.get("text")
+    text = text.strip() if isinstance(text, str) and text.strip() else instruction
+    return GoalDescription(kind, target, relation, reference, text, float(min(ts, rs, 1.0)))
+
+
+class TransformersReasoner:
+    """A local chat model (``AutoModelForCausalLM`` + chat template) prompted for a JSON goal.
+
+    Args:
+      model_path: a local transformers checkpoint directory (LLM with a chat template).
+      device, dtype: torch placement ("cpu", "cuda"; "float32", "bfloat16", "auto").
+      max_new_tokens: generation budget.
+      grounder: grounds the names the model writes; default synonym-only.
+    """
+
+    def __init__(
+        self,
+        model_path: str | os.PathLike,
+        device: str = "cpu",
+        dtype: str = "auto",
+        max_new_tokens: int = 128,
+        grounder: Grounder | None = None,
+    ) -> None:
+        import torch
+        from transformers import AutoModelForCausalLM, AutoTokenizer
+
+        from spnav_vlm.navipoint import resolve_dtype
+
+        if not os.path.isdir(model_path):
+            raise FileNotFoundError(f"reasoner model directory not found: {model_path}")
+        self._torch = torch
+        self.tokenizer = AutoTokenizer.from_pretrained(str(model_path))
+        self.model = AutoModelForCausalLM.from_pretrained(
+            str(model_path), dtype=resolve_dtype(dtype, device)
+        )
+        self.model.to(device).eval()
+        self.device = device
+        self.max_new_tokens = int(max_new_tokens)
+        self.grounder = grounder if grounder is not None else Grounder(None)
+
+    def generate(self, instruction: str, categories: Sequence[str] | None) -> str:
+        """The model's raw reply to the JSON prompt (greedy)."""
+        torch = self._torch
+        messages = build_messages(instruction, categories)
+        enc = self.tokenizer.apply_chat_template(
+            messages, add_generation_prompt=True, return_tensors="pt", return_dict=True
+        )
+        enc = {k: v.to(self.device) for k, v in enc.items()}
+        with torch.no_grad():
+            out = self.model.generate(
+                **enc,
+                max_new_tokens=self.max_new_tokens,
+                do_sample=False,
+                pad_token_id=self.tokenizer.pad_token_id or self.tokenizer.eos_token_id,
+            )
+        return self.tokenizer.decode(out[0, enc["input_ids"].shape[1] :], skip_special_tokens=True)
+
+    def __call__(self, instruction: str, categories: list[str] | None = None) -> GoalDescription:
+        try:
+            reply = self.generate(instruction, categories)
+        except Exception:
+            log.exception("TransformersReasoner generation failed")
+            return GoalDescription.no_goal(instruction)
+        return goal_from_json(extract_json(reply), instruction, self.grounder, categories)
+
+
+class OpenAIReasoner:
+    """An OpenAI-compatible chat-completions endpoint (GPT-4o in the paper), via stdlib urllib.
+
+    Args:
+      model: the model name sent in the request.
+      base_url: e.g. "https://api.openai.com/v1" or "http://localhost:8000/v1".
+      api_key_env: the name of the environment variable holding the key (the key itself is read at
+        call time and never logged); a missing variable sends no Authorization header.
+      timeout_s: per-request socket timeout; retries: extra attempts after a timeout, a connection
+        error, HTTP 429 or 5xx, with exponential backoff ``backoff_s * 2**attempt``.
+    """
+
+    def __init__(
+        self,
+        model: str = "gpt-4o",
+        base_url: str = "https://api.openai.com/v1",
+        api_key_env: str = "OPENAI_API_KEY",
+        timeout_s: float = 30.0,
+        retries: int = 3,
+        backoff_s: float = 1.0,
+        temperature: float = 0.0,
+        grounder: Grounder | None = None,
+    ) -> None:
+        if timeout_s <= 0:
+            raise ValueError(f"timeout_s must be positive, got {timeout_s}")
+        if retries < 0:
+            raise ValueError(f"retries must be >= 0, got {retries}")
+        self.model = model
+        self.base_url = base_url.rstrip("/")
+        self.api_key_env = api_key_env
+        self.timeout_s = float(timeout_s)
+        self.retries = int(retries)
+        self.backoff_s = float(backoff_s)
+        self.temperature = float(temperature)
+        self.grounder = grounder if grounder is not None else Grounder(None)
+
+    def __repr__(self) -> str:  # never includes the key
+        return f"OpenAIReasoner(model={self.model!r}, base_url={self.base_url!r})"
+
+    def _request(self, payload: dict) -> dict:
+        url = self.base_url + "/chat/completions"
+        headers = {"Content-Type": "application/json"}
+        key = os.environ.get(self.api_key_env, "")
+        if key:
+            headers["Authorization"] = "Bearer " + key
+        data = json.dumps(payload).encode()
+        last: str = ""
+        for attempt in range(self.retries + 1):
+            req = urllib.request.Request(url, data=data, headers=headers, method="POST")
+            try:
+                with urllib.request.urlopen(req, timeout=self.timeout_s) as resp:
+                    return json.loads(resp.read().decode("utf-8", "replace"))
+            except urllib.error.HTTPError as e:
+                last = f"HTTP {e.code}"
+                if e.code != 429 and e.code < 500:
+                    raise RuntimeError(f"chat endpoint {url} refused the request: {last}") from None
+            except (urllib.error.URLError, TimeoutError, OSError) as e:
+                last = type(e).__name__
+            if attempt < self.retries:
+                delay = self.backoff_s * (2**attempt)
+                log.warning(
+                    "chat endpoint %s: %s; retry %d in %.2fs", url, last, attempt + 1, delay
+                )
+                time.sleep(delay)
+        raise RuntimeError(f"chat endpoint {url} failed after {self.retries + 1} tries: {last}")
+
+    def complete(self, instruction: str, categories: Sequence[str] | None) -> str:
+        """The raw assistant text for the JSON prompt; RuntimeError when the endpoint fails."""
+        payload = {
+            "model": self.model,
+            "messages": build_messages(instruction, categories),
+            "temperature": self.temperature,
+        }
+        body = self._request(payload)
+        try:
+            return str(body["choices"][0]["message"]["content"])
+        except (KeyError, IndexError, TypeError):
+            raise RuntimeError("chat endpoint reply has no choices[0].message.content") from None
+
+    def __call__(self, instruction: str, categories: list[str] | None = None) -> GoalDescription:
+        try:
+            reply = self.complete(instruction, categories)
+        except RuntimeError as e:
+            log.warning("OpenAIReasoner: %s", e)
+            return GoalDescription.no_goal(instruction)
+        return goal_from_json(extract_json(reply), instruction, self.grounder, categories)

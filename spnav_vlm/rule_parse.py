@@ -1,0 +1,369 @@
+"""The English patterns behind :class:`spnav_vlm.reasoners.RuleReasoner`: pure string functions.
+
+An instruction is split into clauses; in each, a leading *intent* ("wait for me", "bring me", "I
+want to sit on", "put the cup on") is removed, the rest is split at *relation phrases* ("to the
+left of", "on top of", "beside", "close to"...) into a target phrase and a reference phrase, and the target
+phrase is checked for *area nouns* ("open space", "empty spot") and *self-relative adjectives* ("the
+left chair", "the closer one"). Grounding phrases to objectTypes is the caller's job.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+
+__all__ = [
+    "Clause",
+    "RelationMatch",
+    "normalise_instruction",
+    "split_clauses",
+    "strip_intent",
+    "find_relations",
+    "self_relation",
+    "area_noun",
+    "is_pronoun_reference",
+    "trim_phrase",
+]
+
+_CONTRACTIONS = {
+    "i'd": "i would",
+    "i'm": "i am",
+    "i'll": "i will",
+    "i've": "i have",
+    "let's": "let us",
+    "can't": "cannot",
+    "won't": "will not",
+    "don't": "do not",
+    "it's": "it is",
+    "there's": "there is",
+    "that's": "that is",
+    "where's": "where is",
+    "you're": "you are",
+    "we're": "we are",
+    "wanna": "want to",
+    "gonna": "going to",
+}
+_CONTRACTION_RE = re.compile(r"\b(" + "|".join(re.escape(k) for k in _CONTRACTIONS) + r")\b")
+
+
+def normalise_instruction(text: str) -> str:
+    """Lower case, contractions expanded, possessive 's dropped, clause marks kept as " , "."""
+    t = str(text).lower().replace("\u2019", "'").replace("`", "'").replace("t.v.", "tv")
+    t = _CONTRACTION_RE.sub(lambda m: _CONTRACTIONS[m.group(1)], t)
+    t = re.sub(r"'s\b", "", t)
+    t = re.sub(r"[.;!?:,()\[\]\n]+", " , ", t)
+    t = re.sub(r"[-/]", " ", t)
+    t = re.sub(r"[^a-z0-9, ]+", " ", t)
+    return re.sub(r"\s+", " ", t).strip(" ,")
+
+
+def split_clauses(norm: str) -> list[str]:
+    """Clauses at punctuation and at "and then" / "then" / "after that"."""
+    parts = re.split(r"\s*,\s*|\b(?:and then|and after that|after that|then)\b", norm)
+    return [p.strip() for p in parts if p and p.strip()]
+
+
+# ---------------------------------------------------------------------------------------------
+# intents
+# ---------------------------------------------------------------------------------------------
+_POLITE = (
+    r"(?:hey|hi|hello|ok|okay|so|alright|robot|buddy|now|um|uh|well|and|first|please|kindly|just|"
+    r"quickly|oh|right|can you|could you|would you|will you|would you mind|do you mind|"
+    r"(?:i|we) (?:need|want|would like|wish) (?:you )?to|go ahead and|be a dear and|"
+    r"do me a favou?r and|help me(?: to)?|try to|i would love (?:it )?if you|you should|"
+    r"you need to|you can|i need you to|i want you to|time to|it is time to|let us)"
+)
+_GO = (
+    r"(?:go|walk|head|move|run|drive|navigate|proceed|travel|get|come|roll|hurry|step|"
+    r"make your way|get yourself|take yourself|carry on|continue)"
+    r"(?: (?:over|on|back|straight|right|directly|up|down|ahead|across|quickly|slowly))*"
+    r"(?: (?:to|towards?|into|up to|on to|over to|until you reach|as far as))?"
+)
+_LEAD = r"(?:take|lead|bring|guide|escort|show) (?:me|us) (?:over )?(?:to|towards?)"
+_FIND = (
+    r"(?:find|locate|look for|search for|seek out|seek|spot|identify|point (?:to|at|out)|"
+    r"show me|where is|approach|reach|visit|check out|look at|face|go find|go get|"
+    r"go and find|go and get|navigate to|aim for|target)"
+)
+_FETCH = (
+    r"(?:bring|get|fetch|grab|pass|hand|give|pick up|pick|collect|retrieve|take)"
+    r"(?: (?:me|us|it|back|over|up))*"
+)
+_WAIT = (
+    r"(?:wait|stay|stand|hang out|hang around|stop|park|meet|remain|hold on|hover|linger|"
+    r"sit tight|idle|pause|be there|be waiting|wait around)"
+    r"(?: (?:for|with) (?:me|us))?(?: me| us)?(?: (?:there|over there|here|somewhere|please))?"
+)
+_SIT = (
+    r"(?:(?:i|we) (?:want|would like|need|am going|are going|wish|would love|feel like|could)"
+    r"(?: to)? |let me |let us |can i |could i |time to |i will )?"
+    r"(?:sit|lie|relax|rest|sleep|nap|lounge|chill|lay|take a seat|have a seat|take a nap|"
+    r"take a rest|sitting|lying|resting)(?: (?:down|back|for a (?:bit|while|moment)))?"
+    r"(?: (?:on|in|at|onto))?"
+)
+_PUT_VERB = (
+    r"(?:put|place|set|leave|drop|throw|toss|store|hang|stack|lay|return|stick|pop|plop|"
+    r"put away|put down|set down)\b"
+)
+_LEADING_PREP = re.compile(
+    r"^(?:over )?(?:to|towards?|into|inside|onto|up to|"
+    r"in(?! front\b)(?! back\b)(?! between\b)|at(?! the back\b)|on(?! top\b))\s+"
+)
+
+_INTENTS: tuple[tuple[str, re.Pattern], ...] = (
+    ("sit", re.compile(r"^" + _SIT + r"\b")),
+    ("wait", re.compile(r"^" + _WAIT + r"\b")),
+    ("go", re.compile(r"^" + _LEAD + r"\b")),
+    ("fetch", re.compile(r"^" + _FETCH + r"\b")),
+    ("go", re.compile(r"^" + _FIND + r"\b")),
+    ("go", re.compile(r"^" + _GO + r"\b")),
+)
+_PUT_RE = re.compile(r"^" + _PUT_VERB)
+_POLITE_RE = re.compile(r"^" + _POLITE + r"\b\s*")
+# activities that name their object: "I want to watch TV" -> the television
+_WANT = (
+    r"(?:(?:i|we) (?:want|would like|need|wish|feel like|would love|am going|are going)(?: to)? |"
+    r"let me |let us |time to |can i |could i |i will |we will )?"
+)
+ACTIVITY_GOALS: tuple[tuple[re.Pattern, str], ...] = (
+    (re.compile(_WANT + r"\bwatch (?:some )?(?:tv|television|telly)\b"), "the television"),
+    (re.compile(_WANT + r"\bwash (?:my |your |our )?(?:hands|face)\b"), "the sink"),
+    (re.compile(_WANT + r"\b(?:take a bath|have a bath|bathe)\b"), "the bathtub"),
+    (re.compile(_WANT + r"\b(?:go to bed|get some sleep)\b"), "the bed"),
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class Clause:
+    """A clause with its intent removed. ``intent``: put / sit / wait / fetch / go / none."""
+
+    intent: str
+    rest: str
+    put_prep: str | None = None
+
+
+def strip_intent(clause: str) -> Clause:
+    """Remove politeness and the leading intent phrase; see the module docstring."""
+    t = clause.strip()
+    for _ in range(4):
+        new = _POLITE_RE.sub("", t)
+        if new == t:
+            break
+        t = new
+    for pattern, goal in ACTIVITY_GOALS:
+        if pattern.match(t):
+            return Clause("go", goal)
+    intent = "none"
+    prep = None
+    m = _PUT_RE.match(t)
+    if m is not None:
+        after = t[m.end() :].strip()
+        rels = [r for r in find_relations(after) if r.start > 0]
+        if rels:
+            first = rels[0]
+            intent = "put"
+            if first.relation == "above" or first.strength <= 1:
+                prep = after[first.start : first.end]
+                t = after[first.end :].strip()
+            else:  # "put the book next to the laptop": the area next to it
+                prep = None
+                t = after[first.start :].strip()
+            return Clause(intent, _strip_leading(t), prep)
+    for _ in range(2):
+        matched = False
+        for name, pattern in _INTENTS:
+            m = pattern.match(t)
+            if m is None or m.end() == 0:
+                continue
+            if intent in ("none", "go"):  # "go and wait ...": the specific intent wins
+                intent = name
+            t = _POLITE_RE.sub("", t[m.end() :].strip())
+            matched = True
+            break
+        if not matched:
+            break
+    return Clause(intent, _strip_leading(t), prep)
+
+
+def _strip_leading(t: str) -> str:
+    for _ in range(2):
+        new = _POLITE_RE.sub("", t)
+        new = _LEADING_PREP.sub("", new)
+        if new == t:
+            break
+        t = new
+    return t.strip()
+
+
+# ---------------------------------------------------------------------------------------------
+# relations
+# ---------------------------------------------------------------------------------------------
+def _side(word: str) -> str:
+    return (
+        r"(?:(?:just|immediately|directly|slightly|a bit|a little|somewhere|exactly) )?"
+        r"(?:(?:to|on|at|towards?|by|over|from|off to|out to|in) )?(?:the |your |my )?"
+        + word
+        + r"(?: ?hand)?(?: side| part| edge| end)?(?: of| from)\b"
+    )
+
+
+# (relation, pattern, strength): strength decides which relation is primary when several occur.
+# "on the left" (no "of") is an adjective of the target, not "on" + a reference
+_NOT_SIDE = (
+    r"(?! (?:the |your |my )?(?:left|right)\b"
+    r"(?!(?: ?hand)?(?: side| part| edge| end)? (?:of|from)\b))"
+)
+
+_RELATIONS: tuple[tuple[str, str, int], ...] = (
+    ("left_of", _side("left"), 9),
+    ("right_of", _side("right"), 9),
+    ("left_of", r"\bleftward of\b", 9),
+    ("in_front_of", r"(?:(?:right|just|directly) )?\b(?:in (?:the )?front of|ahead of)\b", 8),
+    (
+        "behind",
+        r"(?:(?:right|just|directly) )?\b(?:behind|in back of|(?:at|to) the back of|"
+        r"on the (?:other|far) side of|beyond|in the back of)\b",
+        8,
+    ),
+    (
+        "next_to",
+        r"(?:(?:right|just|directly) )?\b(?:next to|beside|besides|alongside|along side|"
+        r"by the side of|at the side of|adjacent to|side by side with|against|flanking)\b",
+        7,
+    ),
+    (
+        "below",
+        r"(?:(?:right|just|directly) )?\b(?:under|underneath|below|beneath|down under)\b",
+        6,
+    ),
+    ("closer", r"\b(?:closer|nearer|closest|nearest) (?:to|from)\b", 6),
+    (
+        "farther",
+        r"\b(?:farther|further|farthest|furthest|far|away|more distant) (?:from|to)\b",
+        6,
+    ),
+    (
+        "above",
+        r"(?:(?:right|just|directly) )?\b(?:on (?:the )?top of|atop|above|over|upon|onto|"
+        r"on the surface of|resting on|sitting on|lying on|standing on|on)\b" + _NOT_SIDE,
+        4,
+    ),
+    (
+        "near",
+        r"(?:(?:right|just|directly) )?\b(?:near(?: to)?|nearby|close to|close by|around|by|"
+        r"in the vicinity of|not far from|in the neighbou?rhood of|within reach of|"
+        r"between|among|amongst|toward|towards)\b",
+        5,
+    ),
+    ("near", r"\b(?:in|inside|within|from|out of|at)\b" + _NOT_SIDE, 1),
+)
+_RELATION_RES = tuple((r, re.compile(p), s) for r, p, s in _RELATIONS)
+
+
+@dataclasses.dataclass(frozen=True)
+class RelationMatch:
+    relation: str
+    start: int
+    end: int
+    strength: int
+
+
+def find_relations(text: str) -> list[RelationMatch]:
+    """Non-overlapping relation phrases in ``text``, longest first, returned in text order."""
+    found = []
+    for rel, pattern, strength in _RELATION_RES:
+        for m in pattern.finditer(text):
+            if m.end() > m.start():
+                found.append(RelationMatch(rel, m.start(), m.end(), strength))
+    found.sort(key=lambda r: (-(r.end - r.start), -r.strength, r.start))
+    chosen: list[RelationMatch] = []
+    for r in found:
+        if all(r.end <= c.start or r.start >= c.end for c in chosen):
+            chosen.append(r)
+    return sorted(chosen, key=lambda r: r.start)
+
+
+_SELF_RELATIONS: tuple[tuple[str, re.Pattern], ...] = (
+    ("closer", re.compile(r"\b(?:closer|nearer|closest|nearest|near one)\b")),
+    ("farther", re.compile(r"\b(?:farther|further|farthest|furthest|far|more distant|distant)\b")),
+    (
+        "left_of",
+        re.compile(r"(?<!\ball )\b(?:left|leftmost|left most|left hand)\b(?! (?:over|behind)\b)"),
+    ),
+    (
+        "right_of",
+        re.compile(
+            r"(?<!\ball )\b(?:right|rightmost|right most|right hand)\b"
+            r"(?! (?:now|away|there|here|next|in|behind|beside|by|under|over|above|below|at|near|"
+            r"on top|up|down|into|across|against|outside|inside)\b)"
+        ),
+    ),
+    ("above", re.compile(r"\b(?:top|upper|topmost|higher)\b")),
+    ("below", re.compile(r"\b(?:bottom|lower|bottommost)\b")),
+)
+
+
+def self_relation(phrase: str) -> tuple[str | None, str]:
+    """A relation an adjective states against the target's own kind ("the left chair").
+
+    Returns (relation or None, the phrase with that adjective removed).
+    """
+    for rel, pattern in _SELF_RELATIONS:
+        m = pattern.search(phrase)
+        if m:
+            cut = (phrase[: m.start()] + " " + phrase[m.end() :]).strip()
+            cut = re.sub(
+                r"\b(?:on|to|at|in|towards?)(?: (?:the|your|my))?(?: hand)?(?: side| one)?\s*$",
+                "",
+                cut,
+            )
+            return rel, re.sub(r"\s+", " ", cut).strip()
+    return None, phrase
+
+
+_AREA_RE = re.compile(
+    r"\b(?:(?:open|free|empty|clear|vacant|unoccupied|bare|available|spare|wide|clean)\s+)*"
+    r"(?:space|area|spot|place|gap|clearing|floor|zone|region|patch(?: of floor)?|corner|room|"
+    r"somewhere|anywhere|position|location|square|stretch)\b"
+)
+_ROOM_WORDS = re.compile(
+    r"\b(?:kitchen|living room|bedroom|bathroom|hallway|hall|dining room|lounge|office|study|"
+    r"house|home|apartment|flat|washroom|restroom)\b"
+)
+
+
+def area_noun(phrase: str) -> str | None:
+    """The area noun phrase in ``phrase`` ("open space", "spot"), or None."""
+    m = _AREA_RE.search(phrase)
+    return m.group(0) if m else None
+
+
+def is_room(phrase: str) -> bool:
+    """Whether the phrase names a room rather than an object ("the kitchen")."""
+    return _ROOM_WORDS.search(phrase) is not None
+
+
+_PRONOUN_RE = re.compile(
+    r"^(?:to |from )?(?:me|you|us|yourself|myself|ourselves|the robot|the agent|the camera|"
+    r"where (?:you|i|we) (?:are|am|stand|standing)|your (?:position|location)|you now)\b"
+)
+
+
+def is_pronoun_reference(phrase: str) -> bool:
+    """Whether a reference phrase is the viewer ("closer to you")."""
+    return _PRONOUN_RE.match(phrase.strip()) is not None
+
+
+_CLAUSE_CUT = re.compile(
+    r"\b(?:so that|so|because|since|and|for|while|when|once|as soon as|if|in order to|where|"
+    r"which is|that is|who|thanks|thank you|please|quickly|asap|right now|now|i want|i need|"
+    r"i would|i am|we are|to (?!the\b|a\b|an\b|my\b|your\b|our\b|this\b|that\b|it\b))\b"
+)
+
+
+def trim_phrase(phrase: str) -> str:
+    """Cut a trailing purpose clause ("the sofa so I can rest" -> "the sofa")."""
+    m = _CLAUSE_CUT.search(phrase)
+    if m and m.start() > 0:
+        phrase = phrase[: m.start()]
+    return phrase.strip()
