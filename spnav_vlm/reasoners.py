@@ -17,6 +17,7 @@ Conventions of the goal descriptions they produce:
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
@@ -72,10 +73,26 @@ class RuleReasoner:
             return GoalDescription.no_goal(instruction)
         best: tuple[tuple, GoalDescription] | None = None
         clauses = rp.split_clauses(norm)
+        previous: GoalDescription | None = None
         for index, clause in enumerate(clauses):
             goal = self._parse_clause(clause, categories)
             if goal is None:
                 continue
+            if (  # "the remote, the one next to the lamp": the relation belongs to the remote
+                goal.kind == "object"
+                and goal.target is None
+                and previous is not None
+                and previous.kind == "object"
+                and previous.target is not None
+                and previous.relation is None
+            ):
+                goal = dataclasses.replace(
+                    goal,
+                    target=previous.target,
+                    text=previous.text + " " + re.sub(r"^(?:the )?ones? ", "", goal.text),
+                    confidence=previous.confidence,
+                )
+            previous = goal
             rank = (goal.confidence >= 0.5, goal.confidence, index)
             if best is None or rank > best[0]:
                 best = (rank, goal)
@@ -98,6 +115,7 @@ class RuleReasoner:
             primary = max(rels, key=lambda r: (r.strength, -r.start))
             if primary.strength <= 1 and rels[0].start == 0:
                 primary = None  # a lone weak "in"/"at" at the start is no relation
+        untrimmed = rest if primary is None else rest[: rels[0].start]
         if primary is None:
             target_phrase, ref_phrase = rp.trim_phrase(rest), None
             text = target_phrase
@@ -123,8 +141,9 @@ class RuleReasoner:
             return None  # "the living room": a room, not a goal we can point at
         self_rel = None
         if area is None:
-            self_rel, stripped = rp.self_relation(target_phrase)
+            self_rel, _ = rp.self_relation(untrimmed)  # "the mug that is farther away"
             if self_rel is not None:
+                stripped = rp.self_relation(target_phrase)[1]
                 target_phrase = stripped
                 target_g = self._ground(target_phrase, categories) if target_phrase else None
         ref_g = None

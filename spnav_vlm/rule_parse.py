@@ -92,7 +92,8 @@ _FETCH = (
 _WAIT = (
     r"(?:wait|stay|stand|hang out|hang around|stop|park|meet|remain|hold on|hover|linger|"
     r"sit tight|idle|pause|be there|be waiting|wait around)"
-    r"(?: (?:for|with) (?:me|us))?(?: me| us)?(?: (?:there|over there|here|somewhere|please))?"
+    r"(?: yourself| itself)?(?: (?:for|with) (?:me|us))?(?: me| us)?"
+    r"(?: (?:there|over there|here|somewhere|please))?"
 )
 _SIT = (
     r"(?:(?:i|we) (?:want|would like|need|am going|are going|wish|would love|feel like|could)"
@@ -245,7 +246,8 @@ _RELATIONS: tuple[tuple[str, str, int], ...] = (
     (
         "above",
         r"(?:(?:right|just|directly) )?\b(?:on (?:the )?top of|atop|above|over|upon|onto|"
-        r"on the surface of|resting on|sitting on|lying on|standing on|on)\b" + _NOT_SIDE,
+        r"on the surface of|resting on|sitting on|lying on|standing on|off of|off|on)\b"
+        + _NOT_SIDE,
         4,
     ),
     (
