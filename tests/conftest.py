@@ -1,0 +1,22 @@
+"""Shared test setup: CPU JAX and the small map / camera most mapping tests use."""
+
+import os
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import pytest  # noqa: E402
+
+from spnav_jax.camera import Camera  # noqa: E402
+from spnav_jax.mapping import MapConfig  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def small_config() -> MapConfig:
+    """A 96 x 96 map of 0.1 m cells centred on the world origin (9.6 m across)."""
+    return MapConfig(size=96, resolution=0.1, max_depth_m=4.0)
+
+
+@pytest.fixture(scope="session")
+def small_camera() -> Camera:
+    """64 x 48, 60 degree vertical FOV, 1.5 m up, level."""
+    return Camera.from_fov(64, 48, 60.0, 1.5, 0.0)
