@@ -160,7 +160,7 @@ def _load_png(path: Path, size: int, grey: bool = False) -> np.ndarray:
         im = im.convert("L" if grey else "RGB")
         full = (im.height, im.width)
         if grey:
-            return np.asarray(im.resize((size, size), Image.NEAREST)) > 0, full
+            return np.asarray(im) > 0, full
         x = torch.from_numpy(np.asarray(im).copy()).permute(2, 0, 1)[None].float()
     x = F.interpolate(x, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
     return x[0].permute(1, 2, 0).round().clamp(0, 255).to(torch.uint8).numpy(), full
@@ -177,7 +177,9 @@ class QASet:
       image_hw: ``[M, 2]`` the original image sizes (height, width).
       text_index: ``[N, 2]`` int, record -> row of ``text_feats`` (as written, mirrored).
       text_feats: ``[T, dim]`` float32 conditioning vectors.
-      masks: ``[M', S, S]`` bool masks and ``mask_index`` ``[N]`` (-1 = none).
+      masks: ``[M', S/2, S/2]`` float32 target fraction per heatmap cell (training targets);
+        ``full_masks`` the same masks at image resolution (accuracy); ``mask_index`` ``[N]``
+        (-1 = none).
     """
 
     records: list[QARecord]
@@ -188,6 +190,7 @@ class QASet:
     text_feats: np.ndarray
     masks: np.ndarray
     mask_index: np.ndarray
+    full_masks: list = dataclasses.field(default_factory=list)
 
 
 def load_qa_set(
@@ -196,13 +199,19 @@ def load_qa_set(
     image_size: int,
     limit: int | None = None,
     progress: bool = False,
+    target_masks: dict[str, np.ndarray] | None = None,
 ) -> QASet:
-    """Read a QA directory into memory (images resized once, text featurised once per phrase)."""
+    """Read a QA directory into memory (images resized once, text featurised once per phrase).
+
+    Target masks come from ``target_masks`` (``{qa id: [H, W] bool}``, e.g.
+    :func:`render_target_masks`) or from a line's ``"mask"`` PNG.
+    """
     records = read_qa(data_dir, limit)
+    hm = image_size // 2
     img_rows: dict[Path, int] = {}
     images, hw = [], []
-    mask_rows: dict[Path, int] = {}
-    masks = []
+    mask_rows: dict[object, int] = {}
+    coarse, full = [], []
     it = records
     if progress:
         from tqdm import tqdm
@@ -210,13 +219,20 @@ def load_qa_set(
         it = tqdm(records, desc=f"loading {Path(data_dir).name}", unit="qa")
     for r in it:
         if r.image not in img_rows:
-            img, full = _load_png(r.image, image_size)
+            img, size = _load_png(r.image, image_size)
             img_rows[r.image] = len(images)
             images.append(img)
-            hw.append(full)
-        if r.mask is not None and r.mask not in mask_rows:
-            mask_rows[r.mask] = len(masks)
-            masks.append(_load_png(r.mask, image_size // 2, grey=True)[0])
+            hw.append(size)
+        key = r.mask if r.mask is not None else r.id
+        m = None
+        if target_masks is not None and r.id in target_masks:
+            m = np.asarray(target_masks[r.id], bool)
+        elif r.mask is not None and key not in mask_rows:
+            m = _load_png(r.mask, 0, grey=True)[0]
+        if m is not None:
+            mask_rows[key] = len(full)
+            full.append(m)
+            coarse.append(_coarse_mask(m, hm))
     keys: dict[tuple[str, str], int] = {}
     for r in records:
         for t in (r.text, swap_left_right(r.text)):
@@ -226,7 +242,9 @@ def load_qa_set(
     text_index = np.asarray(
         [[keys[(r.text, r.kind)], keys[(swap_left_right(r.text), r.kind)]] for r in records]
     )
-    hm = image_size // 2
+    mask_index = np.asarray(
+        [mask_rows.get(r.mask if r.mask is not None else r.id, -1) for r in records]
+    )
     return QASet(
         records=records,
         images=np.stack(images),
@@ -234,9 +252,16 @@ def load_qa_set(
         image_hw=np.asarray(hw),
         text_index=text_index,
         text_feats=feats,
-        masks=np.stack(masks) if masks else np.zeros((0, hm, hm), bool),
-        mask_index=np.asarray([mask_rows[r.mask] if r.mask is not None else -1 for r in records]),
+        masks=np.stack(coarse) if coarse else np.zeros((0, hm, hm), np.float32),
+        mask_index=mask_index,
+        full_masks=full,
     )
+
+
+def _coarse_mask(mask: np.ndarray, size: int) -> np.ndarray:
+    """``[H, W]`` bool -> ``[size, size]`` float32 fraction of each cell that is target."""
+    t = torch.from_numpy(mask.astype(np.float32))[None, None]
+    return F.adaptive_avg_pool2d(t, (size, size))[0, 0].numpy()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -348,6 +373,71 @@ def _target_distribution(
     return tgt / tot[:, None, None]
 
 
+def render_target_masks(data_dir: str | Path, progress: bool = False) -> dict[str, np.ndarray]:
+    """Exact target masks ``{qa id: [H, W] bool}`` of a generated split, by re-rendering.
+
+    Reads the split's QA Parquet shards (viewer pose, target / reference instance, relation),
+    regenerates each scene from its seed and renders the observation with the simulator's default
+    camera. Object: the target instance's visible pixels; area: the visible floor pixels inside the
+    area's region (:func:`spnav_jax.data.relations.area_mask`). The rendered RGB must equal the
+    stored PNG (else ValueError: the data came from another camera or simulator version).
+    """
+    from PIL import Image
+
+    from spnav_jax.data import io as dio
+    from spnav_jax.data import relations as rel
+    from spnav_jax.eval.pointers import FLOOR_MAX_M, lift_pixels
+    from spnav_jax.geometry import Pose2D
+    from spnav_jax.sim import env, render, scene
+
+    root = Path(data_dir)
+    table = dio.load_qa(root).to_pylist()
+    camera = env.EnvConfig().camera
+    cfg = rel.RelationConfig(min_pixels=1)
+    by_image: dict[str, list[dict]] = {}
+    for row in table:
+        by_image.setdefault(row["image"], []).append(row)
+    scenes: dict[int, object] = {}
+    masks: dict[str, np.ndarray] = {}
+    items = list(by_image.items())
+    if progress:
+        from tqdm import tqdm
+
+        items = tqdm(items, desc=f"target masks {root.name}", unit="image")
+    for image, rows in items:
+        r0 = rows[0]
+        seed = int(r0["scene_seed"])
+        if seed not in scenes:
+            scenes.clear()  # rows come in scene order: keep one scene at a time
+            scenes[seed] = scene.generate_scene(seed)
+        sc = scenes[seed]
+        pose = (float(r0["pose_x"]), float(r0["pose_z"]), float(r0["pose_theta"]))
+        obs = render.render(sc.arrays, Pose2D.create(*pose), camera)
+        rgb = np.asarray(obs.rgb)
+        stored = np.asarray(Image.open(root / image).convert("RGB"))
+        if stored.shape != rgb.shape or np.abs(stored.astype(int) - rgb).max() > 2:
+            raise ValueError(
+                f"re-rendered {image} differs from the stored PNG: cannot rebuild masks"
+            )
+        seg = np.asarray(obs.instance)
+        xyz, valid = lift_pixels(np.asarray(obs.depth), camera, pose)
+        floor = valid & (seg == 0) & (xyz[..., 1] < FLOOR_MAX_M)
+        seen = None
+        for row in rows:
+            if row["kind"] == "object":
+                masks[row["id"]] = seg == int(row["target_instance"])
+                continue
+            if seen is None:
+                seen = {s.instance_id: s for s in rel.seen_objects(seg, sc.objects, pose, cfg)}
+            ref = seen.get(int(row["reference_instance"]))
+            relation = row["relation"] if row["relation"] in rel.AREA_RELATIONS else "near"
+            if ref is None:
+                masks[row["id"]] = np.zeros_like(floor)
+                continue
+            masks[row["id"]] = floor & rel.area_mask(xyz[..., [0, 2]], ref, relation, pose)
+    return masks
+
+
 def pointing_hits(
     uv01: np.ndarray,
     points: np.ndarray,
@@ -405,7 +495,7 @@ def evaluate(
         for j, i in enumerate(idx):
             rec = qa.records[i]
             uv = heatmap_peaks(logits[j], 1)[0]
-            mask = qa.masks[qa.mask_index[i]] if qa.mask_index[i] >= 0 else None
+            mask = qa.full_masks[qa.mask_index[i]] if qa.mask_index[i] >= 0 else None
             hits[i], dists[i] = pointing_hits(uv, rec.points, radius, mask)
             h, w = qa.image_hw[qa.image_index[i]]
             dists_px[i] = float(
@@ -569,6 +659,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
     p.add_argument("--image-size", type=int, default=NaviPointLiteConfig.image_size)
     p.add_argument("--limit", type=int, default=None, help="use the first N QA pairs only")
+    p.add_argument(
+        "--render-masks",
+        action="store_true",
+        help="rebuild exact target masks from the splits' Parquet by re-rendering (training "
+        "targets and accuracy); without it the target is blobs at the answer points",
+    )
     p.add_argument("-v", "--verbose", action="store_true")
     args = p.parse_args(argv)
     logging.basicConfig(
@@ -583,8 +679,18 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--epochs and --batch must be >= 1 and --lr > 0")
     model_cfg = NaviPointLiteConfig(image_size=args.image_size, heatmap_size=args.image_size // 2)
     feat = TextFeaturizer()
-    train_set = load_qa_set(args.data, feat, args.image_size, args.limit, progress=True)
-    val_set = load_qa_set(args.val, feat, args.image_size, progress=True) if args.val else None
+
+    def masks(d):
+        return render_target_masks(d, progress=True) if args.render_masks else None
+
+    train_set = load_qa_set(
+        args.data, feat, args.image_size, args.limit, progress=True, target_masks=masks(args.data)
+    )
+    val_set = None
+    if args.val:
+        val_set = load_qa_set(
+            args.val, feat, args.image_size, progress=True, target_masks=masks(args.val)
+        )
     cfg = TrainConfig(epochs=args.epochs, batch=args.batch, lr=args.lr, seed=args.seed)
     extra = {
         "data": str(args.data),
