@@ -163,17 +163,18 @@ class RerunLogger:
         self._paths: dict[str, list[np.ndarray]] = {}
         self._inst2cat: dict[str, np.ndarray] = {}
         self._goal: dict[str, np.ndarray] = {}
+        self._offset: dict[str, np.ndarray] = {}
         self._closed = False
 
     # -- helpers ---------------------------------------------------------------------------------
     def prefix(self, episode_id: str) -> str:
         return f"ep/{episode_id}"
 
-    def _map_px(self, xz: np.ndarray) -> np.ndarray:
+    def _map_px(self, xz: np.ndarray, episode_id: str) -> np.ndarray:
         """World (x, z) ``[N, 2]`` -> map-image pixel (u, v) of the flipped top view."""
         cfg = self.map_config
         x0, z0 = cfg.origin_xz
-        xz = np.asarray(xz, np.float64).reshape(-1, 2)
+        xz = np.asarray(xz, np.float64).reshape(-1, 2) - self._offset[episode_id][None]
         u = (xz[:, 0] - x0) / cfg.resolution
         v = cfg.size - (xz[:, 1] - z0) / cfg.resolution
         return np.stack([u, v], 1).astype(np.float32)
@@ -189,14 +190,21 @@ class RerunLogger:
         instance_to_category: np.ndarray,
         goal_text: str = "",
         agent: str = "",
+        map_offset: tuple[float, float] = (0.0, 0.0),
     ) -> None:
-        """Static data of an episode: annotation context, goal, world frame, pinhole, summary."""
+        """Static data of an episode: annotation context, goal, world frame, pinhole, summary.
+
+        ``map_offset``: the world (x, z) that the episode's map frame puts at the map's own
+        origin frame (the runner centres each map on its house), so world points are drawn at
+        ``world - map_offset`` in the map view.
+        """
         rr, rec = self._rr, self.rec
         p = self.prefix(episode_id)
         self._episodes.append(episode_id)
         self._paths[episode_id] = []
         self._inst2cat[episode_id] = np.asarray(instance_to_category, np.int64)
         self._goal[episode_id] = np.asarray(goal_xz, np.float64)
+        self._offset[episode_id] = np.asarray(map_offset, np.float64)
         labels = [
             rr.AnnotationInfo(id=i, label=n, color=tuple(int(c) for c in self._palette[i]))
             for i, n in enumerate(self.categories)
@@ -228,7 +236,9 @@ class RerunLogger:
             rec.log(
                 f"{p}/map/goal",
                 rr.Points2D(
-                    self._map_px(self._goal[episode_id]), radii=3.0, colors=[(40, 220, 60)]
+                    self._map_px(self._goal[episode_id], episode_id),
+                    radii=3.0,
+                    colors=[(40, 220, 60)],
                 ),
                 static=True,
             )
@@ -286,11 +296,14 @@ class RerunLogger:
             )
         if self.map_config is not None and frame.obstacle is not None:
             rec.log(f"{p}/map/channels", rr.Image(map_image(frame.obstacle, frame.explored)))
-            rec.log(f"{p}/map/path", rr.LineStrips2D([self._map_px(pts)], colors=[(50, 120, 255)]))
+            rec.log(
+                f"{p}/map/path",
+                rr.LineStrips2D([self._map_px(pts, episode_id)], colors=[(50, 120, 255)]),
+            )
             if plan is not None and len(plan):
                 rec.log(
                     f"{p}/map/plan",
-                    rr.LineStrips2D([self._map_px(strip)], colors=[(255, 170, 0)]),
+                    rr.LineStrips2D([self._map_px(strip, episode_id)], colors=[(255, 170, 0)]),
                 )
         pl = float(np.sum(np.hypot(*np.diff(pts, axis=0).T))) if len(pts) > 1 else 0.0
         dist = frame.distance_to_goal
