@@ -16,12 +16,35 @@ nearest such cell when the centroid is not itself reachable.
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 
+import numpy as np
+
+from spnav_jax.camera import Camera
+from spnav_jax.data import relations as rel
+from spnav_jax.data.vocab import LARGE_TYPES, SMALL_TYPES
 from spnav_jax.eval.protocols import GoalDescription
 from spnav_jax.geometry import Pose2D
 
-__all__ = ["SUCCESS_RADIUS_M", "Episode", "load_episodes"]
+__all__ = [
+    "SUCCESS_RADIUS_M",
+    "AREA_REFERENCE_TYPES",
+    "Episode",
+    "load_episodes",
+    "SamplerConfig",
+    "SceneContext",
+    "View",
+    "GoalCandidate",
+    "scene_context",
+    "sample_start_poses",
+    "make_view",
+    "object_goals",
+    "area_goals",
+]
+
+# Floor areas are described relative to floor-standing furniture, doors and windows.
+AREA_REFERENCE_TYPES: frozenset[str] = frozenset(LARGE_TYPES | {"Door", "Window"})
 
 SUCCESS_RADIUS_M = 1.0
 
@@ -45,8 +68,9 @@ class Episode:
       goal_text: the goal noun phrase, e.g. "the open space to the left of the sofa".
       goal_x, goal_z: the goal point (world metres); success is Done within 1.0 m of it.
       geodesic_distance: shortest-path length (metres) from the start to the goal on the nav grid.
-      has_distractor: whether another object of the target's type (SpON) or of the reference's
-        type (SpAN) is visible in the first observation, so the relation is needed.
+      has_distractor: SpON: another object of the target's type is visible in the first
+        observation; SpAN: another side of the same reference also offers a visible free area.
+        Either way the relation is needed to pick the goal.
       expert_actions: the expert's actions (0 MoveAhead, 1 RotateLeft, 2 RotateRight, 3 Done),
         ending in Done, verified by replay in the simulator.
       template_id: the instruction template (index into the task's template table).
@@ -99,3 +123,277 @@ def load_episodes(directory: str | Path) -> list[Episode]:
     from spnav_jax.data.io import load_episodes as _load
 
     return _load(directory)
+
+
+@dataclasses.dataclass(frozen=True)
+class SamplerConfig:
+    """Episode and goal sampling parameters (hashable).
+
+    Attributes:
+      relation: the relation rules.
+      goal_reach_m: a SpON goal needs a reachable nav-grid point within this distance.
+      min_area_cells: a SpAN area needs at least this many reachable nav-grid points.
+      min_area_pixels: ... and at least this many visible free-floor pixels.
+      floor_max_m: a pixel whose world point lies below this height is floor.
+      occlusion_tol_m: the goal point counts as visible when its projected pixel's depth is
+        within this of the goal's own depth.
+      min_geodesic_m, max_geodesic_m: accepted start-to-goal geodesic distances.
+    """
+
+    relation: rel.RelationConfig = rel.RelationConfig()
+    goal_reach_m: float = 0.9
+    min_area_cells: int = 2
+    min_area_pixels: int = 300
+    floor_max_m: float = 0.05
+    occlusion_tol_m: float = 0.25
+    min_geodesic_m: float = 2.0
+    max_geodesic_m: float = 8.0
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class SceneContext:
+    """Per-scene precomputation: the scene, its nav grid and the reachable points.
+
+    Attributes:
+      scene: a ``spnav_jax.sim.scene.Scene``.
+      grid: its ``NavGrid``.
+      reachable: ``[rows, cols]`` bool, the largest connected component of free points.
+      points: ``[P, 2]`` world (x, z) of the reachable points.
+      objects: instanceId -> object metadata.
+    """
+
+    scene: object
+    grid: object
+    reachable: np.ndarray
+    points: np.ndarray
+    objects: dict
+
+
+def scene_context(scene, agent_radius_m: float) -> SceneContext:
+    """Build the :class:`SceneContext` of a scene (0.25 m grid, the simulator's agent radius)."""
+    from spnav_jax.sim import navgrid
+
+    grid = navgrid.navgrid(scene, 0.25, agent_radius_m)
+    label = navgrid.components(grid)
+    if label.max() < 0:
+        raise ValueError(f"scene {scene.seed} has no free navigation point")
+    keep = int(np.argmax(np.bincount(label[label >= 0])))
+    reachable = label == keep
+    r, c = np.nonzero(reachable)
+    return SceneContext(scene, grid, reachable, grid.xz(r, c), scene.object_by_instance())
+
+
+def sample_start_poses(
+    ctx: SceneContext, rng: np.random.Generator, n: int, turn_deg: float
+) -> np.ndarray:
+    """``[n, 3]`` start poses: reachable points and headings on the rotation lattice."""
+    idx = rng.integers(len(ctx.points), size=n)
+    k = int(round(360.0 / turn_deg))
+    theta = 2 * np.pi * rng.integers(k, size=n) / k
+    theta = (theta + np.pi) % (2 * np.pi) - np.pi
+    return np.concatenate([ctx.points[idx], theta[:, None]], axis=1)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class View:
+    """One observation with what the dataset derives from it.
+
+    Attributes:
+      pose: (x, z, theta).
+      rgb: ``[H, W, 3]`` uint8; depth: ``[H, W]`` float32; instance: ``[H, W]`` int32.
+      seen: the seen objects; triplets: the relations among them.
+      free_floor: ``[H, W]`` bool, floor pixels over a reachable nav-grid point.
+      floor_xz: ``[H, W, 2]`` world (x, z) of every pixel's point.
+    """
+
+    pose: tuple[float, float, float]
+    rgb: np.ndarray
+    depth: np.ndarray
+    instance: np.ndarray
+    seen: list
+    triplets: list
+    free_floor: np.ndarray
+    floor_xz: np.ndarray
+
+
+def make_view(
+    ctx: SceneContext,
+    pose: tuple[float, float, float],
+    rgb: np.ndarray,
+    depth: np.ndarray,
+    instance: np.ndarray,
+    rays: np.ndarray,
+    camera: Camera,
+    cfg: SamplerConfig,
+) -> View:
+    """Derive a :class:`View` from a rendered frame; ``rays = np.asarray(pixel_rays(camera))``."""
+    pose = tuple(float(v) for v in pose)
+    depth = np.asarray(depth, np.float32)
+    instance = np.asarray(instance)
+    pts = depth[..., None] * rays
+    up = pts[..., 2] + camera.height_m
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    xw = c * pts[..., 0] - s * pts[..., 1] + pose[0]
+    zw = s * pts[..., 0] + c * pts[..., 1] + pose[1]
+    floor = (instance == 0) & (depth > 0) & (up < cfg.floor_max_m)
+    g = ctx.grid
+    rows, cols = ctx.reachable.shape
+    gi = np.rint((zw - g.origin[1]) / g.grid_m).astype(np.int64)
+    gj = np.rint((xw - g.origin[0]) / g.grid_m).astype(np.int64)
+    inside = (gi >= 0) & (gi < rows) & (gj >= 0) & (gj < cols)
+    reach = np.zeros_like(floor)
+    reach[inside] = ctx.reachable[gi[inside], gj[inside]]
+    seen = rel.seen_objects(instance, list(ctx.objects.values()), pose, cfg.relation)
+    return View(
+        pose=pose,
+        rgb=np.asarray(rgb),
+        depth=depth,
+        instance=instance,
+        seen=seen,
+        triplets=rel.extract_triplets(seen, cfg.relation),
+        free_floor=floor & reach,
+        floor_xz=np.stack([xw, zw], axis=-1),
+    )
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class GoalCandidate:
+    """A goal that a view supports.
+
+    Attributes:
+      kind, target_type, relation, reference_type, target_instance, reference_instance: the
+        structured goal (``target_type`` None and ``target_instance`` -1 for an area).
+      goal_xz: the goal point.
+      has_distractor: see :class:`Episode`.
+      mask: ``[H, W]`` bool, the goal's visible pixels (target mask or visible free area).
+    """
+
+    kind: str
+    target_type: str | None
+    relation: str
+    reference_type: str
+    target_instance: int
+    reference_instance: int
+    goal_xz: tuple[float, float]
+    has_distractor: bool
+    mask: np.ndarray
+
+
+def _nearest_reachable(ctx: SceneContext, xz) -> float:
+    return float(np.min(np.hypot(ctx.points[:, 0] - xz[0], ctx.points[:, 1] - xz[1])))
+
+
+def object_goals(ctx: SceneContext, view: View, cfg: SamplerConfig) -> list[GoalCandidate]:
+    """SpON goals of a view: unambiguous triplets whose target has a reachable point nearby.
+
+    Large furniture is never described relative to a small object.
+
+    A triplet (t, r, ref) is ambiguous, and dropped, when another seen object of t's type stands
+    in the same relation to a seen object of ref's type.
+    """
+    by_id = {o.instance_id: o for o in view.seen}
+    keyed: dict[tuple[str, str, str], set[int]] = {}
+    for t in view.triplets:
+        key = (by_id[t.target].object_type, t.relation, by_id[t.reference].object_type)
+        keyed.setdefault(key, set()).add(t.target)
+    out = []
+    for t in view.triplets:
+        tgt, ref = by_id[t.target], by_id[t.reference]
+        if tgt.object_type in LARGE_TYPES and ref.object_type in SMALL_TYPES:
+            continue  # "the sofa right of the remote" is not how people name a sofa
+        if len(keyed[(tgt.object_type, t.relation, ref.object_type)]) != 1:
+            continue
+        goal = (tgt.centre_world[0], tgt.centre_world[2])
+        if _nearest_reachable(ctx, goal) > cfg.goal_reach_m:
+            continue
+        distractor = any(
+            o.object_type == tgt.object_type and o.instance_id != tgt.instance_id for o in view.seen
+        )
+        out.append(
+            GoalCandidate(
+                kind="object",
+                target_type=tgt.object_type,
+                relation=t.relation,
+                reference_type=ref.object_type,
+                target_instance=tgt.instance_id,
+                reference_instance=ref.instance_id,
+                goal_xz=goal,
+                has_distractor=distractor,
+                mask=view.instance == tgt.instance_id,
+            )
+        )
+    return out
+
+
+def _goal_visible(view: View, goal_xz, camera: Camera, cfg: SamplerConfig) -> bool:
+    x, z, th = view.pose
+    c, s = math.cos(th), math.sin(th)
+    dx, dz = goal_xz[0] - x, goal_xz[1] - z
+    fwd, left = c * dx + s * dz, -s * dx + c * dz
+    p = math.radians(camera.pitch_deg)
+    # Camera frame: optical = (cos p, 0, -sin p), down = (-sin p, 0, -cos p), right = (0, -1, 0).
+    up = -camera.height_m
+    zc = fwd * math.cos(p) - up * math.sin(p)
+    if zc <= 1e-6:
+        return False
+    f = (camera.height / 2.0) / math.tan(math.radians(camera.vfov_deg) / 2.0)
+    u = f * (-left) / zc + camera.width / 2.0
+    v = f * (-fwd * math.sin(p) - up * math.cos(p)) / zc + camera.height / 2.0
+    if not (0 <= u < camera.width and 0 <= v < camera.height):
+        return False
+    iu, iv = int(u), int(v)
+    return (
+        bool(view.free_floor[iv, iu]) and abs(float(view.depth[iv, iu]) - zc) <= cfg.occlusion_tol_m
+    )
+
+
+def area_goals(
+    ctx: SceneContext, view: View, camera: Camera, cfg: SamplerConfig
+) -> list[GoalCandidate]:
+    """SpAN goals of a view: areas around seen references whose type is unique in the view.
+
+    Each area needs ``min_area_cells`` reachable nav points, ``min_area_pixels`` visible free
+    floor pixels, and its goal point (centroid of its reachable points, snapped to the nearest
+    one when the centroid is farther than half a grid step from any) must itself be visible.
+    """
+    counts: dict[str, int] = {}
+    for o in view.seen:
+        counts[o.object_type] = counts.get(o.object_type, 0) + 1
+    out = []
+    for ref in view.seen:
+        if ref.object_type not in AREA_REFERENCE_TYPES or counts[ref.object_type] != 1:
+            continue
+        found = []
+        for relation in rel.AREA_RELATIONS:
+            cells = rel.area_mask(ctx.points, ref, relation, view.pose, cfg.relation)
+            if cells.sum() < cfg.min_area_cells:
+                continue
+            pix = view.free_floor & rel.area_mask(
+                view.floor_xz, ref, relation, view.pose, cfg.relation
+            )
+            if pix.sum() < cfg.min_area_pixels:
+                continue
+            region = ctx.points[cells]
+            centre = region.mean(axis=0)
+            d = np.hypot(region[:, 0] - centre[0], region[:, 1] - centre[1])
+            if d.min() > ctx.grid.grid_m / 2:
+                centre = region[int(np.argmin(d))]
+            goal = (float(centre[0]), float(centre[1]))
+            if not _goal_visible(view, goal, camera, cfg):
+                continue
+            found.append((relation, goal, pix))
+        for relation, goal, pix in found:
+            out.append(
+                GoalCandidate(
+                    kind="area",
+                    target_type=None,
+                    relation=relation,
+                    reference_type=ref.object_type,
+                    target_instance=-1,
+                    reference_instance=ref.instance_id,
+                    goal_xz=goal,
+                    has_distractor=len(found) > 1,
+                    mask=pix,
+                )
+            )
+    return out

@@ -10,6 +10,7 @@ Object relations (target, relation, reference), each with the rule used:
 - ``left_of`` / ``right_of``: the target's centre lies at least ``lateral_min_m`` further left
   (right) than the reference's, its image centroid is left (right) of the reference's, the
   lateral offset exceeds the vertical one, and the pair is within ``max_pair_distance_m``.
+  Stacked pairs (one ``above`` the other) take only ``above`` / ``below``.
 - ``above`` / ``below``: the target's centre is at least ``vertical_min_m`` higher (lower), its
   floor-plane centre is within the reference's footprint grown by ``above_margin_m``, and its
   image centroid is higher (lower) in the image.
@@ -17,7 +18,8 @@ Object relations (target, relation, reference), each with the rule used:
   is above the other.
 - ``near``: centres within ``near_m`` (3D) and not ``next_to``.
 - ``in_front_of`` / ``behind``: the target is at least ``depth_min_m`` nearer (farther) along the
-  viewing direction, laterally within the reference's half width plus ``depth_lateral_tol_m``.
+  viewing direction, laterally within the reference's half width plus ``depth_lateral_tol_m``;
+  never behind a wall-mounted reference (Door, Window, Painting), nor with one as the target.
 - ``closer`` / ``farther`` (same-type pairs only): the target's floor distance to the viewer is
   at least ``closer_margin_m`` smaller (larger) than the reference's.
 
@@ -34,6 +36,8 @@ from collections.abc import Mapping, Sequence
 from typing import NamedTuple
 
 import numpy as np
+
+from spnav_jax.data.vocab import WALL_TYPES
 
 __all__ = [
     "OBJECT_RELATIONS",
@@ -255,6 +259,7 @@ def relation_holds(relation: str, t: SeenObject, r: SeenObject, cfg: RelationCon
     d_left = t.centre_ego[1] - r.centre_ego[1]
     d_up = t.centre_ego[2] - r.centre_ego[2]
     pair_dist = math.hypot(d_fwd, d_left)
+    stacked = _is_above(t, r, cfg) or _is_above(r, t, cfg)
     if relation in ("left_of", "right_of"):
         sign = 1.0 if relation == "left_of" else -1.0
         du = t.centroid_uv[0] - r.centroid_uv[0]
@@ -263,25 +268,26 @@ def relation_holds(relation: str, t: SeenObject, r: SeenObject, cfg: RelationCon
             and sign * d_left >= cfg.lateral_min_m
             and sign * du < 0
             and abs(d_left) > abs(d_up)
+            and not stacked
         )
     if relation == "above":
         return _is_above(t, r, cfg)
     if relation == "below":
         return _is_above(r, t, cfg)
     if relation == "next_to":
-        return (
-            _floor_gap(t, r) <= cfg.next_to_gap_m
-            and not _is_above(t, r, cfg)
-            and not _is_above(r, t, cfg)
-        )
+        return _floor_gap(t, r) <= cfg.next_to_gap_m and not stacked
     if relation == "near":
         dist3 = math.sqrt(pair_dist**2 + d_up**2)
-        return dist3 <= cfg.near_m and not relation_holds("next_to", t, r, cfg)
+        return dist3 <= cfg.near_m and not stacked and not relation_holds("next_to", t, r, cfg)
     if relation in ("in_front_of", "behind"):
         sign = -1.0 if relation == "in_front_of" else 1.0
         half_lat = r.half_extent_ego()[1]
+        # Nothing stands behind a wall-mounted item, and a wall item is in front of nothing.
+        wall = r.object_type if relation == "behind" else t.object_type
         return (
-            pair_dist <= cfg.max_pair_distance_m
+            wall not in WALL_TYPES
+            and not stacked
+            and pair_dist <= cfg.max_pair_distance_m
             and sign * d_fwd >= cfg.depth_min_m
             and abs(d_left) <= half_lat + cfg.depth_lateral_tol_m
         )

@@ -1,0 +1,181 @@
+"""Expert trajectories: A* on the navigation grid turned into MoveAhead / Rotate / Done actions.
+
+The path is the 8-connected A* path of :func:`spnav_jax.sim.navgrid.shortest_path` from the
+start to the goal's nav-grid point. The actions follow it by pure pursuit with the simulator's
+own kinematics (``EnvConfig.step_m``, ``turn_deg``, and the same collision test: a disc of
+``agent_radius_m`` at the half-way point and at the end of each move): aim at the path point
+``lookahead`` points past the nearest one; MoveAhead when the heading error is at most half a
+turn, otherwise rotate towards it; Done as soon as the agent is within ``stop_m`` of the goal
+(or at the path's end, if that is within ``success_m - margin_m``). A rollout that collides,
+exceeds ``max_steps`` or ends too far away returns None.
+
+:func:`replay` runs action sequences through ``spnav_jax.sim.env.step_batch`` (a tiny camera,
+since only the poses matter) and reports where each ended, so generation keeps only trajectories
+that the simulator itself confirms.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax.numpy as jnp
+import numpy as np
+
+from spnav_jax.camera import Camera
+from spnav_jax.geometry import Pose2D
+from spnav_jax.sim import env as sim_env
+from spnav_jax.sim import navgrid
+from spnav_jax.sim.scene import SceneArrays
+
+__all__ = ["ExpertConfig", "plan_actions", "replay", "replay_config"]
+
+
+@dataclasses.dataclass(frozen=True)
+class ExpertConfig:
+    """Expert parameters; ``success_m`` is the task's success radius."""
+
+    success_m: float = 1.0
+    stop_m: float = 0.8
+    margin_m: float = 0.05
+    lookahead: int = 2
+    min_steps: int = 10
+    max_steps: int = 30
+
+    def __post_init__(self) -> None:
+        if not 0 < self.stop_m <= self.success_m:
+            raise ValueError(f"need 0 < stop_m <= success_m, got {self.stop_m}, {self.success_m}")
+        if not 1 <= self.min_steps <= self.max_steps:
+            raise ValueError(
+                f"need 1 <= min_steps <= max_steps, got {self.min_steps}, {self.max_steps}"
+            )
+
+
+def _blocked(lo: np.ndarray, hi: np.ndarray, x: float, z: float, radius: float) -> bool:
+    if lo.size == 0:
+        return False
+    dx = np.maximum(np.maximum(lo[:, 0] - x, x - hi[:, 0]), 0)
+    dz = np.maximum(np.maximum(lo[:, 2] - z, z - hi[:, 2]), 0)
+    return bool(np.any(dx * dx + dz * dz < radius * radius))
+
+
+def _collision_boxes(arrays: SceneArrays, config: sim_env.EnvConfig):
+    lo = np.asarray(arrays.box_min, np.float64)
+    hi = np.asarray(arrays.box_max, np.float64)
+    keep = (
+        np.asarray(arrays.active, bool)
+        & (lo[:, 1] < config.collision_y_max_m)
+        & (hi[:, 1] > config.collision_y_min_m)
+    )
+    return lo[keep], hi[keep]
+
+
+def plan_actions(
+    arrays: SceneArrays,
+    grid: navgrid.NavGrid,
+    start: tuple[float, float, float],
+    goal_xz: tuple[float, float],
+    config: sim_env.EnvConfig | None = None,
+    expert: ExpertConfig = ExpertConfig(),
+) -> list[int] | None:
+    """Expert actions from ``start`` (x, z, theta) to within ``stop_m`` of ``goal_xz``, or None.
+
+    The returned list ends with Done (3) and has ``min_steps..max_steps`` actions.
+    """
+    config = config or sim_env.EnvConfig()
+    path = navgrid.shortest_path(grid, start[:2], goal_xz)
+    if len(path) == 0:
+        return None
+    lo, hi = _collision_boxes(arrays, config)
+    x, z, th = (float(v) for v in start)
+    gx, gz = float(goal_xz[0]), float(goal_xz[1])
+    turn = math.radians(config.turn_deg)
+    half = turn / 2 + 1e-6
+    step = config.step_m
+    r = config.agent_radius_m
+    actions: list[int] = []
+    near = 0
+    while len(actions) < expert.max_steps:
+        dist = math.hypot(gx - x, gz - z)
+        d_path = np.hypot(path[near:, 0] - x, path[near:, 1] - z)
+        near += int(np.argmin(d_path))
+        at_end = near == len(path) - 1 and d_path.min() < step
+        if dist <= expert.stop_m or (at_end and dist <= expert.success_m - expert.margin_m):
+            actions.append(sim_env.DONE)
+            break
+        tgt = path[min(near + expert.lookahead, len(path) - 1)]
+        if math.hypot(tgt[0] - x, tgt[1] - z) < 1e-6:
+            tgt = (gx, gz)
+        err = math.atan2(tgt[1] - z, tgt[0] - x) - th
+        err = (err + math.pi) % (2 * math.pi) - math.pi
+        if abs(err) <= half:
+            c, s = math.cos(th), math.sin(th)
+            nx, nz = x + step * c, z + step * s
+            if _blocked(lo, hi, x + 0.5 * step * c, z + 0.5 * step * s, r) or _blocked(
+                lo, hi, nx, nz, r
+            ):
+                return None
+            x, z = nx, nz
+            actions.append(sim_env.MOVE_AHEAD)
+        else:
+            a = sim_env.ROTATE_LEFT if err > 0 else sim_env.ROTATE_RIGHT
+            th += turn if a == sim_env.ROTATE_LEFT else -turn
+            th = (th + math.pi) % (2 * math.pi) - math.pi
+            actions.append(a)
+    if not actions or actions[-1] != sim_env.DONE:
+        return None
+    if not expert.min_steps <= len(actions) <= expert.max_steps:
+        return None
+    return actions
+
+
+def replay_config(config: sim_env.EnvConfig | None = None) -> sim_env.EnvConfig:
+    """``config`` (default EnvConfig) with a 4 x 4 camera: same dynamics, negligible rendering."""
+    config = config or sim_env.EnvConfig()
+    cam = Camera.from_fov(4, 4, config.camera.vfov_deg, config.camera.height_m, 0.0)
+    return dataclasses.replace(config, camera=cam)
+
+
+def replay(
+    arrays: SceneArrays,
+    starts: np.ndarray,
+    actions: list[list[int]],
+    config: sim_env.EnvConfig | None = None,
+    num_steps: int | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Replay action sequences in the simulator.
+
+    Args:
+      arrays: the scene.
+      starts: ``[B, 3]`` start poses (x, z, theta).
+      actions: B action lists (ragged; each should end in Done).
+      config: the simulator configuration (its camera is replaced by a tiny one).
+      num_steps: replay at least this many steps (pad with Done), for a fixed compiled shape.
+
+    Returns:
+      ``final_xz[B, 2]``, ``done[B]`` bool (Done was reached) and ``all_succeeded[B]`` bool (no
+      move was blocked).
+    """
+    starts = np.asarray(starts, np.float64).reshape(-1, 3)
+    b = len(starts)
+    if b != len(actions):
+        raise ValueError(f"{b} start poses but {len(actions)} action lists")
+    if b == 0:
+        return np.zeros((0, 2)), np.zeros(0, bool), np.zeros(0, bool)
+    t = max(max(len(a) for a in actions), num_steps or 0)
+    # Fixed bucket shapes (batch padded to a multiple of 32) so nothing recompiles; padding
+    # episodes and padded steps are Done, and a finished episode is frozen.
+    bp = -(-b // 32) * 32
+    acts = np.full((bp, t), sim_env.DONE, np.int32)
+    for i, a in enumerate(actions):
+        acts[i, : len(a)] = a
+    starts = np.concatenate([starts, np.repeat(starts[:1], bp - b, axis=0)], axis=0)
+    cfg = replay_config(config)
+    poses = Pose2D.create(starts[:, 0], starts[:, 1], starts[:, 2])
+    state, _ = sim_env.reset_batch(arrays, poses, cfg)
+    ok = np.ones(bp, bool)
+    for k in range(t):
+        state, _ = sim_env.step_batch(arrays, state, jnp.asarray(acts[:, k]), cfg)
+        ok &= np.asarray(state.last_action_success)
+    final = np.stack([np.asarray(state.pose.x), np.asarray(state.pose.z)], axis=1)
+    return final[:b].astype(np.float64), np.asarray(state.done, bool)[:b], ok[:b]
