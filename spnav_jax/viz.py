@@ -8,12 +8,14 @@ Entity layout (one subtree per episode, all on the ``step`` sequence timeline)::
     ep/<id>/world/agent                    Transform3D: the agent pose
     ep/<id>/world/agent/camera             Transform3D (mount + pitch) + Pinhole
     ep/<id>/world/agent/camera/rgb         Image
-    ep/<id>/world/agent/camera/depth       DepthImage (meter = 1): the viewer back-projects it in 3D
+    ep/<id>/world/agent/camera/depth       DepthImage, uint16 millimetres (meter = 1000): the viewer
+                                           back-projects it in 3D
     ep/<id>/world/agent/camera/seg         SegmentationImage of *category* ids, named by the
                                            AnnotationContext logged at ep/<id>
     ep/<id>/world/agent/camera/goal_pixel  Points2D: the pointed goal pixel (step 0)
-    ep/<id>/map/channels                   Image: unknown black, free white, explored-but-not-free
-                                           grey, obstacle red (top view: +x right, +z up)
+    ep/<id>/map/channels                   SegmentationImage of map classes (unknown, free,
+                                           obstacle), named by an AnnotationContext at ep/<id>/map
+                                           (top view: +x right, +z up)
     ep/<id>/map/goal, map/path, map/plan   Points2D / LineStrips2D in map-image pixels
     ep/<id>/metrics/<name>                 Scalars per step (distance to goal, path length)
     ep/<id>/summary                        TextDocument with the instruction and final metrics
@@ -32,7 +34,16 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["StepFrame", "RerunLogger", "map_image", "episode_blueprint", "category_palette"]
+__all__ = [
+    "StepFrame",
+    "RerunLogger",
+    "MAP_CLASSES",
+    "map_classes",
+    "map_image",
+    "episode_blueprint",
+    "category_palette",
+    "viewer_command",
+]
 
 _STEP = "step"
 
@@ -70,15 +81,29 @@ def category_palette(n: int, seed: int = 7) -> np.ndarray:
     return pal
 
 
-def map_image(obstacle: np.ndarray, explored: np.ndarray) -> np.ndarray:
-    """``[S, S, 3]`` uint8 top view of the map channels, flipped so +z points up."""
+MAP_CLASSES: tuple[tuple[int, str, tuple[int, int, int]], ...] = (
+    (0, "unknown", (0, 0, 0)),
+    (1, "free", (235, 235, 235)),
+    (2, "obstacle (unseen this frame)", (120, 30, 30)),
+    (3, "obstacle", (220, 40, 40)),
+)
+
+
+def map_classes(obstacle: np.ndarray, explored: np.ndarray) -> np.ndarray:
+    """``[S, S]`` uint8 map class ids (:data:`MAP_CLASSES`), flipped so +z points up."""
     obstacle = np.asarray(obstacle, bool)
     explored = np.asarray(explored, bool)
-    img = np.zeros(obstacle.shape + (3,), np.uint8)
-    img[explored] = (235, 235, 235)
-    img[obstacle & ~explored] = (120, 30, 30)
-    img[obstacle & explored] = (220, 40, 40)
-    return img[::-1]
+    ids = np.zeros(obstacle.shape, np.uint8)
+    ids[explored] = 1
+    ids[obstacle & ~explored] = 2
+    ids[obstacle & explored] = 3
+    return ids[::-1]
+
+
+def map_image(obstacle: np.ndarray, explored: np.ndarray) -> np.ndarray:
+    """``[S, S, 3]`` uint8 top view of the map channels, flipped so +z points up."""
+    palette = np.array([c for _, _, c in MAP_CLASSES], np.uint8)
+    return palette[map_classes(obstacle, explored)]
 
 
 def _to_rr3(x, y, z) -> np.ndarray:
@@ -136,6 +161,8 @@ class RerunLogger:
       camera: a :class:`spnav_jax.camera.Camera` (intrinsics, mount height, pitch).
       map_config: the :class:`spnav_jax.mapping.MapConfig` the maps use, or None.
       recording_id: fixed id, so the same run writes the same recording identity.
+      jpeg_quality: RGB frames are JPEG-compressed at this quality (None: raw), which keeps a
+        recording of many episodes small.
     """
 
     def __init__(
@@ -147,6 +174,7 @@ class RerunLogger:
         *,
         application_id: str = "spnav",
         recording_id: str = "spnav-eval",
+        jpeg_quality: int | None = 85,
     ) -> None:
         import rerun as rr
 
@@ -158,6 +186,7 @@ class RerunLogger:
         self.categories = list(categories)
         self.camera = camera
         self.map_config = map_config
+        self.jpeg_quality = jpeg_quality
         self._palette = category_palette(len(self.categories))
         self._episodes: list[str] = []
         self._paths: dict[str, list[np.ndarray]] = {}
@@ -233,6 +262,7 @@ class RerunLogger:
             static=True,
         )
         if self.map_config is not None:
+            rec.log(f"{p}/map", rr.AnnotationContext(list(MAP_CLASSES)), static=True)
             rec.log(
                 f"{p}/map/goal",
                 rr.Points2D(
@@ -272,12 +302,18 @@ class RerunLogger:
             rr.Transform3D(translation=_to_rr3(x, 0.0, z), mat3x3=_agent_rotation(th)),
         )
         cam = f"{p}/world/agent/camera"
-        rec.log(f"{cam}/rgb", rr.Image(np.asarray(frame.rgb, np.uint8)))
-        rec.log(f"{cam}/depth", rr.DepthImage(np.asarray(frame.depth, np.float32), meter=1.0))
+        img = rr.Image(np.asarray(frame.rgb, np.uint8))
+        rec.log(f"{cam}/rgb", img if self.jpeg_quality is None else img.compress(self.jpeg_quality))
+        depth = np.asarray(frame.depth, np.float64)
+        mm = np.where(np.isfinite(depth) & (depth > 0), np.round(depth * 1000.0), 0)
+        rec.log(
+            f"{cam}/depth", rr.DepthImage(np.clip(mm, 0, 65535).astype(np.uint16), meter=1000.0)
+        )
         table = self._inst2cat[episode_id]
         seg = np.asarray(frame.seg, np.int64)
         cats = np.where((seg >= 0) & (seg < len(table)), table[np.clip(seg, 0, len(table) - 1)], 0)
-        rec.log(f"{cam}/seg", rr.SegmentationImage(cats.astype(np.uint16)))
+        dtype = np.uint8 if len(self.categories) <= 256 else np.uint16
+        rec.log(f"{cam}/seg", rr.SegmentationImage(cats.astype(dtype)))
         path = self._paths[episode_id]
         path.append(np.array([x, z]))
         pts = np.stack(path)
@@ -295,7 +331,8 @@ class RerunLogger:
                 rr.LineStrips3D([_to_rr3(strip[:, 0], 0.04, strip[:, 1])], colors=[(255, 170, 0)]),
             )
         if self.map_config is not None and frame.obstacle is not None:
-            rec.log(f"{p}/map/channels", rr.Image(map_image(frame.obstacle, frame.explored)))
+            ids = map_classes(frame.obstacle, frame.explored)
+            rec.log(f"{p}/map/channels", rr.SegmentationImage(ids))
             rec.log(
                 f"{p}/map/path",
                 rr.LineStrips2D([self._map_px(pts, episode_id)], colors=[(50, 120, 255)]),

@@ -96,7 +96,7 @@ def test_values_read_back(recording):
     np.testing.assert_allclose([v[0] for _, v in dist], expect, rtol=1e-6)
     # Segmentation is logged as category ids: instance 3 -> Chair (2), instance 1 -> Sofa (1).
     seg = _column(chunks, "/ep/e0/world/agent/camera/seg", "SegmentationImage:buffer")
-    buf = np.frombuffer(bytes(seg[-1][1][0]), np.uint16).reshape(24, 32)
+    buf = np.frombuffer(bytes(seg[-1][1][0]), np.uint8).reshape(24, 32)
     assert set(np.unique(buf)) == {1, 2} and buf[0, 0] == 1 and buf[-1, -1] == 2
     # The annotation context names the categories.
     ctx = _column(chunks, "/ep/e0", "AnnotationContext:context")
@@ -110,6 +110,15 @@ def test_values_read_back(recording):
     # Goal point sits at (x, y, -z).
     goal = _column(chunks, "/ep/e0/world/goal", "Points3D:positions")
     np.testing.assert_allclose(goal[0][1][0], [1.0, 0.05, -2.0], atol=1e-6)
+    # Depth is stored in millimetres.
+    dep = _column(chunks, "/ep/e0/world/agent/camera/depth", "DepthImage:buffer")
+    assert set(np.frombuffer(bytes(dep[-1][1][0]), np.uint16).tolist()) == {2000}
+    meter = _column(chunks, "/ep/e0/world/agent/camera/depth", "DepthImage:meter")
+    assert meter[-1][1][0] == 1000.0
+    # The map channels are class ids; the obstacle cell (row 10) appears flipped (row 63 - 10).
+    mp = _column(chunks, "/ep/e0/map/channels", "SegmentationImage:buffer")
+    ids = np.frombuffer(bytes(mp[-1][1][0]), np.uint8).reshape(64, 64)
+    assert ids[63 - 10, 20] == 3 and (ids == 1).sum() == 64 * 64 - 1
     # The pinhole carries the camera intrinsics.
     pin = _column(chunks, "/ep/e0/world/agent/camera", "Pinhole:resolution")
     assert list(pin[0][1][0]) == [32, 24]
