@@ -6,9 +6,9 @@ of a hit *is* the planar depth. The rays go to the world by eq. 7 (``geometry.eg
 the pose's heading; world y = up) from the camera origin ``(pose.x, camera.height_m, pose.z)``.
 
 The scene is the boxes of a :class:`~spnav_jax.sim.scene.SceneArrays` plus the floor plane y = 0
-and a ceiling plane y = ``ceiling_m``. A ray that hits nothing (possible only outside a closed
-house) gets depth 0 ("no return", which ``depth_to_points`` treats as invalid), instance 0 and a
-black pixel. Instance 0 is also the floor and the ceiling.
+and a ceiling plane y = ``ceiling_m``. A ray that hits nothing within ``far_m`` (possible only
+outside a closed house) gets depth 0 ("no return", which ``depth_to_points`` treats as
+invalid), instance 0 and a black pixel. Instance 0 is also the floor and the ceiling.
 
 Speed (PERFORMANCE-NOTES): boxes are visited in chunks of ``chunk`` boxes with a running nearest
 hit per ray, the box arrays laid out [chunk, rays] so the reduction is elementwise; the nearest
@@ -30,9 +30,11 @@ from spnav_jax.camera import Camera, pixel_rays
 from spnav_jax.geometry import Pose2D, ego_to_world
 from spnav_jax.sim.scene import CEILING_M, SceneArrays, category_color
 
-__all__ = ["Observation", "render", "render_batch", "world_rays", "FLOOR_TILE_M"]
+__all__ = ["Observation", "render", "render_batch", "world_rays", "FLOOR_TILE_M", "FAR_M"]
 
 FLOOR_TILE_M = 0.5
+# AI2-THOR's default camera far plane.
+FAR_M = 20.0
 _INT_MAX = jnp.iinfo(jnp.int32).max
 # Face shading: +y (top) faces brightest, then x faces, z faces, -y (bottom) faces.
 _SHADE_TOP, _SHADE_X, _SHADE_Z, _SHADE_BOTTOM = 1.0, 0.82, 0.68, 0.55
@@ -108,7 +110,7 @@ def _nearest_box(arrays: SceneArrays, origin, inv, chunk: int) -> jax.Array:
 
 
 def _render(
-    arrays: SceneArrays, pose: Pose2D, camera: Camera, ceiling_m: float, chunk: int
+    arrays: SceneArrays, pose: Pose2D, camera: Camera, ceiling_m: float, chunk: int, far_m: float
 ) -> Observation:
     h, w = camera.height, camera.width
     origin, dirs = world_rays(pose, camera)
@@ -129,7 +131,7 @@ def _render(
     t_plane = jnp.minimum(t_floor, t_ceil)
     use_box = t_box <= t_plane
     t = jnp.minimum(t_box, t_plane)
-    valid = jnp.isfinite(t)
+    valid = jnp.isfinite(t) & (t <= far_m)
     depth = jnp.where(valid, t, 0.0)
 
     shade = jnp.where(
@@ -149,17 +151,18 @@ def _render(
     rgb = jnp.where(use_box[:, None], box_rgb, plane_rgb)
     rgb = jnp.where(valid[:, None], rgb, 0.0)
     rgb = jnp.clip(jnp.round(rgb * 255.0), 0, 255).astype(jnp.uint8)
-    instance = jnp.where(use_box & box_hit, arrays.instance[idx], 0)
+    instance = jnp.where(valid & use_box & box_hit, arrays.instance[idx], 0)
     return Observation(rgb.reshape(h, w, 3), depth.reshape(h, w), instance.reshape(h, w))
 
 
-@functools.partial(jax.jit, static_argnames=("ceiling_m", "chunk"))
+@functools.partial(jax.jit, static_argnames=("ceiling_m", "chunk", "far_m"))
 def render(
     arrays: SceneArrays,
     pose: Pose2D,
     camera: Camera,
     ceiling_m: float = CEILING_M,
     chunk: int = 32,
+    far_m: float = FAR_M,
 ) -> Observation:
     """Render one frame (jit-compiled; vmap over ``arrays``/``pose`` for a batch).
 
@@ -169,11 +172,12 @@ def render(
       camera: the camera (its width/height are static).
       ceiling_m: height of the ceiling plane (static).
       chunk: boxes per ray-casting chunk (static; a speed knob only).
+      far_m: far clipping distance (static): hits beyond it are "no return" (depth 0).
     """
-    return _render(arrays, pose, camera, ceiling_m, chunk)
+    return _render(arrays, pose, camera, ceiling_m, chunk, far_m)
 
 
-@functools.partial(jax.jit, static_argnames=("ceiling_m", "chunk", "group"))
+@functools.partial(jax.jit, static_argnames=("ceiling_m", "chunk", "group", "far_m"))
 def render_batch(
     arrays: SceneArrays,
     poses: Pose2D,
@@ -181,6 +185,7 @@ def render_batch(
     ceiling_m: float = CEILING_M,
     chunk: int = 32,
     group: int = 4,
+    far_m: float = FAR_M,
 ) -> Observation:
     """Render ``B`` frames: ``[B]`` poses; arrays shared ``[N, ...]`` or per frame ``[B, N, ...]``.
 
@@ -198,7 +203,7 @@ def render_batch(
         return x.reshape((n_groups, g) + x.shape[1:])
 
     poses_g = jax.tree_util.tree_map(grouped, poses)
-    one = functools.partial(_render, camera=camera, ceiling_m=ceiling_m, chunk=chunk)
+    one = functools.partial(_render, camera=camera, ceiling_m=ceiling_m, chunk=chunk, far_m=far_m)
     if shared:
         out = jax.lax.map(lambda p: jax.vmap(lambda q: one(arrays, q))(p), poses_g)
     else:

@@ -1,0 +1,170 @@
+"""Dynamics: moves, turns, collisions, Done, vmap == loop, and depth fused into a map."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from spnav_jax import mapping
+from spnav_jax.camera import Camera
+from spnav_jax.geometry import Pose2D, cell_to_world
+from spnav_jax.sim import env, navgrid
+from spnav_jax.sim.scene import generate_scene, scene_arrays, stack_arrays
+
+CAM = Camera.from_fov(32, 24, 90.0, 1.5, 30.0)
+CFG = env.EnvConfig(camera=CAM, max_steps=50)
+
+
+def _wall(lo, hi, iid):
+    return {"min": lo, "max": hi, "instanceId": iid, "objectType": "Wall", "color": [0.8] * 3}
+
+
+def _room():
+    """A closed 4 x 4 m room centred on the origin, 0.1 m walls, a box at (1, 1)."""
+    h = 2.6
+    boxes = [
+        _wall([-2.05, 0, -2.05], [-1.95, h, 2.05], 1),
+        _wall([1.95, 0, -2.05], [2.05, h, 2.05], 2),
+        _wall([-1.95, 0, -2.05], [1.95, h, -1.95], 3),
+        _wall([-1.95, 0, 1.95], [1.95, h, 2.05], 4),
+        {
+            "min": [0.8, 0, 0.8],
+            "max": [1.2, 0.5, 1.2],
+            "instanceId": 5,
+            "objectType": "Sofa",
+            "color": [0.3, 0.3, 0.6],
+        },
+    ]
+    return boxes, scene_arrays(boxes, 16)
+
+
+def test_move_turn_and_collision_stops():
+    _, arr = _room()
+    state, obs = env.reset(arr, Pose2D.create(0.0, -1.0, 0.0), CFG)
+    assert obs.depth.shape == (24, 32) and bool(state.last_action_success)
+    xs = []
+    for _ in range(12):
+        state, _ = env.step(arr, state, env.MOVE_AHEAD, CFG)
+        xs.append((float(state.pose.x), bool(state.last_action_success)))
+    moved = [x for x, ok in xs if ok]
+    # moves in 0.25 m steps along +x until the disc would touch the wall face at x = 1.95
+    np.testing.assert_allclose(moved, 0.25 * np.arange(1, len(moved) + 1), atol=1e-5)
+    assert moved[-1] + 0.25 + CFG.agent_radius_m > 1.95 >= moved[-1] + CFG.agent_radius_m
+    assert not xs[-1][1] and xs[-1][0] == pytest.approx(moved[-1])
+    assert float(state.distance) == pytest.approx(0.25 * len(moved))
+    assert int(state.steps) == 12
+    state, _ = env.step(arr, state, env.ROTATE_LEFT, CFG)
+    assert float(state.pose.theta) == pytest.approx(math.radians(30), abs=1e-6)
+    state, _ = env.step(arr, state, env.ROTATE_RIGHT, CFG)
+    state, _ = env.step(arr, state, env.ROTATE_RIGHT, CFG)
+    assert float(state.pose.theta) == pytest.approx(-math.radians(30), abs=1e-6)
+
+
+def test_low_box_blocks_and_done_freezes():
+    _, arr = _room()
+    state, _ = env.reset(arr, Pose2D.create(1.0, 0.3, math.pi / 2), CFG)  # facing +z at the box
+    state, _ = env.step(arr, state, env.MOVE_AHEAD, CFG)  # (1.0, 0.55): 0.25 from the box
+    assert bool(state.last_action_success)
+    state, _ = env.step(arr, state, env.MOVE_AHEAD, CFG)
+    assert not bool(state.last_action_success)
+    assert float(state.pose.z) == pytest.approx(0.55)
+    state, _ = env.step(arr, state, 7, CFG)  # invalid action: no-op, unsuccessful
+    assert not bool(state.last_action_success) and float(state.pose.z) == pytest.approx(0.55)
+    state, _ = env.step(arr, state, env.DONE, CFG)
+    assert bool(state.done)
+    frozen, _ = env.step(arr, state, env.ROTATE_LEFT, CFG)
+    for a, b in zip(
+        jax.tree_util.tree_leaves(frozen), jax.tree_util.tree_leaves(state), strict=True
+    ):
+        assert np.asarray(a) == np.asarray(b)
+
+
+def test_max_steps_ends_episode():
+    _, arr = _room()
+    cfg = env.EnvConfig(camera=CAM, max_steps=3)
+    state, _ = env.reset(arr, Pose2D.create(0.0, 0.0, 0.0), cfg)
+    for _ in range(3):
+        state, _ = env.step(arr, state, env.ROTATE_LEFT, cfg)
+    assert bool(state.done) and int(state.steps) == 3
+
+
+def test_collision_matches_navgrid_predicate():
+    boxes, arr = _room()
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-2.2, 2.2, (200, 2))
+    lo = np.array([b["min"] for b in boxes])
+    hi = np.array([b["max"] for b in boxes])
+    want = navgrid.blocked_xz(pts, lo, hi, CFG.agent_radius_m)
+    got = jax.vmap(lambda p: env.collides(arr, p[0], p[1], CFG))(jnp.asarray(pts, jnp.float32))
+    assert (np.asarray(got) == want).mean() > 0.99  # float32 vs float64 at the boundary
+
+
+def test_vmapped_steps_equal_looped():
+    scenes = [generate_scene(s, num_rooms=2) for s in (1, 2, 3)]
+    arrays = stack_arrays([s.arrays for s in scenes])
+    starts = [navgrid.reachable_positions(s)[7] for s in scenes]
+    poses = Pose2D.create([p[0] for p in starts], [p[1] for p in starts], [0.0, 1.0, 2.0])
+    rng = np.random.default_rng(3)
+    actions = rng.integers(0, 3, (6, 3))
+    vstate, vobs = jax.vmap(env.reset, in_axes=(0, 0, None))(arrays, poses, CFG)
+    bstate, bobs = env.reset_batch(arrays, poses, CFG)
+    loop = [
+        env.reset(scenes[i].arrays, jax.tree_util.tree_map(lambda x, i=i: x[i], poses), CFG)
+        for i in range(3)
+    ]
+    vstep = jax.vmap(env.step, in_axes=(0, 0, 0, None))
+    for t in range(6):
+        a = jnp.asarray(actions[t], jnp.int32)
+        vstate, vobs = vstep(arrays, vstate, a, CFG)
+        bstate, bobs = env.step_batch(arrays, bstate, a, CFG)
+        loop = [env.step(scenes[i].arrays, loop[i][0], a[i], CFG) for i in range(3)]
+        for i in range(3):
+            for got in ((vstate, vobs), (bstate, bobs)):
+                for x, y in zip(
+                    jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(loop[i]), strict=True
+                ):
+                    np.testing.assert_array_equal(np.asarray(x)[i], np.asarray(y))
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="step_m"):
+        env.EnvConfig(step_m=0.0)
+    with pytest.raises(ValueError, match="turn_deg"):
+        env.EnvConfig(turn_deg=0.0)
+    assert hash(env.EnvConfig()) == hash(env.EnvConfig())
+
+
+def test_rendered_depth_fused_puts_walls_in_the_right_cells():
+    boxes, arr = _room()
+    cam = Camera.from_fov(64, 48, 90.0, 1.5, 20.0)
+    cfg = env.EnvConfig(camera=cam)
+    config = mapping.MapConfig(size=96, resolution=0.05, max_depth_m=6.0)
+    state = mapping.init(config)
+    for theta in np.arange(0, 2 * np.pi, np.pi / 3):
+        _, obs = env.reset(arr, Pose2D.create(-0.5, -0.5, theta), cfg)
+        state = mapping.fuse(state, obs.depth, Pose2D.create(-0.5, -0.5, theta), cam, config)
+    occ = np.asarray(mapping.obstacle(state, config))
+    rows, cols = np.nonzero(occ)
+    x, z = (np.asarray(v) for v in cell_to_world(rows, cols, config.origin_xz, config.resolution))
+    lo = np.array([b["min"] for b in boxes])[:, [0, 2]]
+    hi = np.array([b["max"] for b in boxes])[:, [0, 2]]
+    d = np.min(
+        np.hypot(
+            np.maximum(np.maximum(lo[None, :, 0] - x[:, None], x[:, None] - hi[None, :, 0]), 0),
+            np.maximum(np.maximum(lo[None, :, 1] - z[:, None], z[:, None] - hi[None, :, 1]), 0),
+        ),
+        axis=1,
+    )
+    assert len(d) > 200
+    assert np.all(d <= 1.5 * config.resolution)  # every obstacle cell lies on a wall or the box
+    # each wall got obstacle cells
+    for b in boxes[:4]:
+        inside = (x >= b["min"][0] - 0.08) & (x <= b["max"][0] + 0.08)
+        inside &= (z >= b["min"][2] - 0.08) & (z <= b["max"][2] + 0.08)
+        assert inside.sum() > 20
+    # the floor in the middle of the room is free
+    free = np.asarray(mapping.free(state, config))
+    r, c = int((-0.5 - config.origin_xz[1]) / 0.05), int((0.5 - config.origin_xz[0]) / 0.05)
+    assert free[r, c]
