@@ -4,8 +4,9 @@ The path is the 8-connected A* path of :func:`spnav_jax.sim.navgrid.shortest_pat
 start to the goal's nav-grid point. The actions follow it by pure pursuit with the simulator's
 own kinematics (``EnvConfig.step_m``, ``turn_deg``, and the same collision test: a disc of
 ``agent_radius_m`` at the half-way point and at the end of each move): aim at the path point
-``lookahead`` points past the nearest one; MoveAhead when the heading error is at most half a
-turn, otherwise rotate towards it; Done as soon as the agent is within ``stop_m`` of the goal
+``lookahead`` points past the nearest one; MoveAhead when the heading error is at most
+``align_frac`` of a turn (above one half, so a diagonal path does not make it zigzag), otherwise
+rotate towards it; Done as soon as the agent is within ``stop_m`` of the goal
 (or at the path's end, if that is within ``success_m - margin_m``). A rollout that collides,
 exceeds ``max_steps`` or ends too far away returns None.
 
@@ -36,9 +37,10 @@ class ExpertConfig:
     """Expert parameters; ``success_m`` is the task's success radius."""
 
     success_m: float = 1.0
-    stop_m: float = 0.8
+    stop_m: float = 0.3
     margin_m: float = 0.05
-    lookahead: int = 2
+    lookahead: int = 3
+    align_frac: float = 0.75
     min_steps: int = 10
     max_steps: int = 30
 
@@ -90,7 +92,7 @@ def plan_actions(
     x, z, th = (float(v) for v in start)
     gx, gz = float(goal_xz[0]), float(goal_xz[1])
     turn = math.radians(config.turn_deg)
-    half = turn / 2 + 1e-6
+    align = expert.align_frac * turn + 1e-6
     step = config.step_m
     r = config.agent_radius_m
     actions: list[int] = []
@@ -108,7 +110,7 @@ def plan_actions(
             tgt = (gx, gz)
         err = math.atan2(tgt[1] - z, tgt[0] - x) - th
         err = (err + math.pi) % (2 * math.pi) - math.pi
-        if abs(err) <= half:
+        if abs(err) <= align:
             c, s = math.cos(th), math.sin(th)
             nx, nz = x + step * c, z + step * s
             if _blocked(lo, hi, x + 0.5 * step * c, z + 0.5 * step * s, r) or _blocked(
