@@ -1,0 +1,162 @@
+"""Generation: determinism, kill + resume equals uninterrupted (byte for byte), outputs."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+from PIL import Image
+
+from spnav_jax.data import generate as G
+from spnav_jax.data import io
+from spnav_jax.data.episodes import load_episodes
+from spnav_jax.data.qa import parse_points
+from spnav_jax.geometry import Pose2D
+from spnav_jax.sim import env as E
+from spnav_jax.sim.render import render
+from spnav_jax.sim.scene import generate_scene
+
+CFG = G.GenerationConfig(split="val", scenes=3, episodes=6, qa=9, seed=5)
+
+
+def _files(root: Path) -> dict[str, bytes]:
+    return {
+        str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
+    }
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reference")
+    seen = []
+    total = G.generate(CFG, out, workers=1, progress=seen.append)
+    return out, total, seen
+
+
+def test_quotas_and_splits():
+    specs = G.shard_specs(G.GenerationConfig(split="test", scenes=7, episodes=1315, qa=100))
+    assert sum(s.n_object for s in specs) == 713 and sum(s.n_area for s in specs) == 602
+    assert sum(s.n_qa for s in specs) == 100
+    assert (
+        max(s.n_object + s.n_area for s in specs) - min(s.n_object + s.n_area for s in specs) <= 1
+    )
+    seeds = {
+        split: set(G.GenerationConfig(split=split, scenes=50, episodes=1, qa=0).scene_seeds())
+        for split in G.SPLITS
+    }
+    assert not (seeds["train"] & seeds["val"] or seeds["train"] & seeds["test"])
+    assert not seeds["val"] & seeds["test"]
+    with pytest.raises(ValueError, match="split"):
+        G.GenerationConfig(split="dev", scenes=1, episodes=1, qa=0)
+
+
+def test_outputs_are_complete_and_consistent(reference):
+    out, total, seen = reference
+    assert len(seen) == CFG.scenes
+    assert total["object"] + total["area"] == CFG.episodes and total["qa"] == CFG.qa
+    episodes = load_episodes(out)
+    assert len(episodes) == CFG.episodes
+    assert sum(e.kind == "object" for e in episodes) == CFG.spon_episodes
+    assert len({e.episode_id for e in episodes}) == len(episodes)
+    for e in episodes:
+        assert 10 <= len(e.expert_actions) <= 30 and e.expert_actions[-1] == E.DONE
+        assert (out / e.image).is_file() and e.geodesic_distance > 0
+    lines = [json.loads(s) for s in (out / "qa.jsonl").read_text().splitlines()]
+    assert len(lines) == CFG.qa == io.load_qa(out).num_rows
+    assert {ln["kind"] for ln in lines} == {"object", "area"}
+    for ln in lines:
+        assert list(ln) == ["id", "image", "conversations", "kind", "goal_text", "scene_seed"]
+        human, gpt = ln["conversations"]
+        assert human["from"] == "human" and gpt["from"] == "gpt"
+        assert human["value"] == (
+            f"<image>\nPoint to {ln['goal_text']}. Answer with a list of points [(x, y), ...] "
+            "in normalised image coordinates."
+        )
+        pts = parse_points(gpt["value"])
+        assert len(pts) >= 1 and (pts >= 0).all() and (pts <= 1).all()
+        assert (out / ln["image"]).is_file()
+
+
+def test_qa_points_hit_their_target_and_replay_succeeds(reference):
+    out, _, _ = reference
+    qa = io.load_qa(out).to_pylist()
+    cam = E.EnvConfig().camera
+    checked = 0
+    for row in qa:
+        scene = generate_scene(row["scene_seed"])
+        pose = Pose2D.create(row["pose_x"], row["pose_z"], row["pose_theta"])
+        obs = jax.device_get(render(scene.arrays, pose, cam))
+        stored = np.asarray(Image.open(out / row["image"]))
+        np.testing.assert_array_equal(stored, obs.rgb)
+        for x, y in row["answer"]:
+            u, v = min(int(x * cam.width), cam.width - 1), min(int(y * cam.height), cam.height - 1)
+            # Points are rounded to 2 decimals: look in a small window around the pixel.
+            win = obs.instance[max(v - 2, 0) : v + 3, max(u - 2, 0) : u + 3]
+            if row["kind"] == "object":
+                assert (win == row["target_instance"]).any()
+            else:
+                assert (win == 0).any()
+        checked += 1
+        if checked == 4:
+            break
+    from spnav_jax.data.expert import replay
+
+    for e in load_episodes(out)[:3]:
+        scene = generate_scene(e.scene_seed)
+        final, done, ok = replay(
+            scene.arrays, np.array([[e.start_x, e.start_z, e.start_theta]]), [e.expert_actions]
+        )
+        assert done[0] and ok[0]
+        assert np.hypot(final[0, 0] - e.goal_x, final[0, 1] - e.goal_z) <= 1.0
+
+
+def test_same_seed_same_bytes_and_request_mismatch(reference, tmp_path):
+    out, _, _ = reference
+    again = tmp_path / "again"
+    G.generate(CFG, again, workers=1)
+    assert _files(again) == _files(out)
+    other = G.GenerationConfig(split="val", scenes=3, episodes=6, qa=9, seed=6)
+    with pytest.raises(io.DatasetError, match="different dataset.*seed"):
+        G.generate(other, again)
+
+
+def test_kill_then_resume_equals_uninterrupted(reference, tmp_path):
+    out, _, _ = reference
+    part = tmp_path / "part"
+    code = (
+        "import argparse, sys\n"
+        "from spnav_jax.data import commands\n"
+        "p = argparse.ArgumentParser(); s = p.add_subparsers(required=True); commands.register(s)\n"
+        "a = p.parse_args(sys.argv[1:]); sys.exit(a.func(a))\n"
+    )
+    argv = ["dataset", "generate", "--out", str(part), "--split", "val", "--scenes", "3"]
+    argv += ["--episodes", "6", "--qa", "9", "--seed", "5", "--quiet"]
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    proc = subprocess.Popen([sys.executable, "-c", code, *argv], env=env)
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None:
+        if list((part / "done").glob("*.json")) if (part / "done").is_dir() else []:
+            break
+        time.sleep(0.05)
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    # Whatever the kill left, make the damage certain: drop the last shard's marker and
+    # parquet, truncate one of its images, and leave a stale temporary file behind.
+    last = io.shard_name(CFG.scene_seeds()[-1])
+    for p in (part / "done" / f"{last}.json", part / "episodes" / f"{last}.parquet"):
+        p.unlink(missing_ok=True)
+    for img in sorted((part / "images").glob(f"s{CFG.scene_seeds()[-1]:07d}_*.png"))[:1]:
+        img.write_bytes(img.read_bytes()[:10])
+    (part / "qa").mkdir(exist_ok=True)
+    (part / "qa" / f".{last}.parquet.tmp999").write_bytes(b"partial")
+    (part / "qa.jsonl").unlink(missing_ok=True)
+    assert _files(part) != _files(out)
+    G.generate(CFG, part, workers=2)  # resume, in parallel (spawned workers)
+    assert _files(part) == _files(out)
