@@ -1,0 +1,339 @@
+"""NaviPoint-lite: pointing accuracy and latency on QA pairs, and the Table 3 pointer ablation.
+
+    python bench/bench_pointer.py --qa DIR            # QA accuracy + latency (default run)
+    python bench/bench_pointer.py --qa DIR --episodes DIR --n 64 --out docs   # + ablation
+
+Part 1 (QA pairs, ``qa.jsonl`` + ``images/``): accuracy (pointed pixel inside the target, see
+``spnav_vlm.train_lite.pointing_hits``) and mean distance of NaviPoint-lite, the image centre and a
+uniformly random pixel, per kind; NaviPoint-lite's latency per image against the 50 ms budget and
+against the image-centre pointer (the floor every pointer pays: the call overhead) timed in the
+same run.
+
+Part 2 (episodes, when ``spnav_jax.eval.runner`` exists): the same reasoner and Map-to-Action
+with OraclePointer, ParsedOraclePointer, NaviPoint-lite, image centre and a random floor pixel;
+pointing accuracy (the first pointed pixel on the target instance's mask, or on the floor inside
+the goal area) and NE / PL / SPL / SR per SpON, SpAN and average, as Markdown and JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from spnav_jax.eval.protocols import GoalDescription, PointResult
+
+
+class CentrePointer:
+    """Points at the image centre."""
+
+    name = "image-centre"
+
+    def __call__(self, rgb: np.ndarray, goal: GoalDescription) -> PointResult:
+        h, w = rgb.shape[:2]
+        return PointResult(np.array([[w / 2.0, h / 2.0]], np.float32))
+
+
+class RandomFloorPointer:
+    """A uniformly random visible floor pixel (from ground-truth segmentation and depth)."""
+
+    needs_context = True
+    name = "random-floor"
+
+    def __init__(self, seed: int = 0) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def __call__(self, rgb, goal, *, context=None) -> PointResult:
+        from spnav_jax.eval.pointers import FLOOR_MAX_M, lift_pixels
+
+        if context is None:
+            raise ValueError("RandomFloorPointer needs a PointerContext (run it in the runner)")
+        xyz, valid = lift_pixels(context.depth, context.camera, context.pose)
+        floor = valid & (np.asarray(context.seg) == 0) & (xyz[..., 1] < FLOOR_MAX_M)
+        vv, uu = np.nonzero(floor)
+        if len(vv) == 0:
+            return PointResult.failed("not_found")
+        i = int(self.rng.integers(len(vv)))
+        return PointResult(np.array([[uu[i] + 0.5, vv[i] + 0.5]], np.float32))
+
+
+def _machine() -> str:
+    load = Path("/proc/loadavg").read_text().split()[0] if Path("/proc/loadavg").exists() else "?"
+    return f"{platform.machine()} CPU, {__import__('os').cpu_count()} cores, load {load}"
+
+
+def qa_part(qa_dir: Path, checkpoint: Path | None, limit: int | None, seed: int) -> dict:
+    import torch
+
+    from spnav_vlm import navipoint_lite as npl
+    from spnav_vlm import train_lite as tl
+
+    torch.set_num_threads(2)
+    ptr = npl.NaviPointLitePointer(checkpoint)
+    records = tl.read_qa(qa_dir, limit)
+    target_masks = tl.render_target_masks(qa_dir) if (qa_dir / "qa").is_dir() else {}
+    rng = np.random.default_rng(seed)
+    centre = CentrePointer()
+    rows = {"navipoint-lite": [], "image-centre": [], "random-pixel": []}
+    kinds = []
+    lat_ours, lat_centre = [], []
+    images: dict[Path, np.ndarray] = {}
+    from PIL import Image
+
+    for r in records:
+        if r.image not in images:
+            images[r.image] = np.asarray(Image.open(r.image).convert("RGB"))
+        rgb = images[r.image]
+        h, w = rgb.shape[:2]
+        mask = target_masks.get(r.id)
+        if mask is None and r.mask is not None:
+            mask = np.asarray(Image.open(r.mask).convert("L")) > 0
+        goal = GoalDescription(kind=r.kind, text=r.text)
+        ptr.featurizer([r.text], [r.kind])  # warm the text memo: time the image path
+        t0 = time.perf_counter()
+        res = ptr(rgb, goal)
+        lat_ours.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        cres = centre(rgb, goal)
+        lat_centre.append(time.perf_counter() - t0)
+        scale = np.array([w, h], np.float32)
+        pts = {
+            "navipoint-lite": res.points_uv[0] / scale,
+            "image-centre": cres.points_uv[0] / scale,
+            "random-pixel": rng.uniform(0, 1, 2),
+        }
+        for name, uv in pts.items():
+            rows[name].append(tl.pointing_hits(uv, r.points, mask=mask))
+        kinds.append(r.kind)
+    kinds = np.asarray(kinds)
+    out: dict = {
+        "n": len(records),
+        "qa_dir": str(qa_dir),
+        "hit_rule": f"target mask ({len(target_masks)} of {len(records)} pairs), else within "
+        f"{tl.DEFAULT_HIT_RADIUS} of an answer point",
+        "pointers": {},
+    }
+    for name, hd in rows.items():
+        hits = np.asarray([h for h, _ in hd])
+        dist = np.asarray([d for _, d in hd])
+        entry = {"accuracy": float(hits.mean()), "mean_distance": float(dist.mean())}
+        for k in ("object", "area"):
+            if (kinds == k).any():
+                entry[f"accuracy_{k}"] = float(hits[kinds == k].mean())
+        out["pointers"][name] = entry
+    lo, lc = np.asarray(lat_ours[5:] or lat_ours), np.asarray(lat_centre[5:] or lat_centre)
+    out["latency_ms"] = {
+        "navipoint-lite_median": 1e3 * float(np.median(lo)),
+        "navipoint-lite_p95": 1e3 * float(np.percentile(lo, 95)),
+        "image-centre_median": 1e3 * float(np.median(lc)),
+        "budget": 50.0,
+    }
+    return out
+
+
+def print_qa(res: dict) -> None:
+    print(f"\nQA pointing on {res['n']} pairs from {res['qa_dir']}")
+    print(f"{'pointer':<16}{'acc':>8}{'acc obj':>9}{'acc area':>10}{'mean dist':>11}")
+    for name, e in res["pointers"].items():
+        print(
+            f"{name:<16}{e['accuracy']:>8.3f}{e.get('accuracy_object', float('nan')):>9.3f}"
+            f"{e.get('accuracy_area', float('nan')):>10.3f}{e['mean_distance']:>11.3f}"
+        )
+    lat = res["latency_ms"]
+    print(
+        f"latency per image: NaviPoint-lite {lat['navipoint-lite_median']:.1f} ms median "
+        f"(p95 {lat['navipoint-lite_p95']:.1f}), image centre {lat['image-centre_median']:.3f} ms; "
+        f"budget 50 ms -> {50.0 / lat['navipoint-lite_median']:.1f}x under"
+    )
+
+
+def write_fixtures(qa_dir: Path, out: Path, n: int) -> None:
+    """The first ``n`` QA pairs of a split (not picked for success) as .npz test fixtures."""
+    from PIL import Image
+
+    from spnav_vlm import train_lite as tl
+
+    masks = tl.render_target_masks(qa_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    obs = []
+    for r in tl.read_qa(qa_dir):
+        if len(obs) >= n:
+            break
+        if r.id not in masks:
+            continue
+        name = f"{r.id}.npz"
+        rgb = np.asarray(Image.open(r.image).convert("RGB"))
+        np.savez_compressed(out / name, rgb=rgb, mask=masks[r.id])
+        obs.append({"file": name, "goal": {"kind": r.kind, "text": r.text}, "id": r.id})
+    doc = {
+        "source": f"first {n} QA pairs of {qa_dir.name} (split made by spnav dataset generate)",
+        "observations": obs,
+    }
+    (out / "fixtures.json").write_text(json.dumps(doc, indent=2))
+    print(f"wrote {len(obs)} fixtures to {out}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--qa", type=Path, required=True, help="QA directory (qa.jsonl + images/)")
+    p.add_argument("--checkpoint", type=Path, default=None, help="default: the committed one")
+    p.add_argument("--limit", type=int, default=400, help="QA pairs to score (default 400)")
+    p.add_argument("--episodes", type=Path, default=None, help="episode dataset for the ablation")
+    p.add_argument("--n", type=int, default=64, help="episodes in the ablation")
+    p.add_argument("--batch", type=int, default=16)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, default=None, help="write ablation.md / .json here")
+    p.add_argument("--write-fixtures", type=Path, default=None, help="write test fixtures here")
+    args = p.parse_args(argv)
+    if args.write_fixtures is not None:
+        write_fixtures(args.qa, args.write_fixtures, 8)
+        return 0
+    date = subprocess.run(["date", "-u"], capture_output=True, text=True).stdout.strip()
+    print(f"{date}; {_machine()}; python {sys.version.split()[0]}")
+    results: dict = {"date": date, "machine": _machine()}
+    results["qa"] = qa_part(args.qa, args.checkpoint, args.limit, args.seed)
+    print_qa(results["qa"])
+    if args.episodes is not None:
+        results["ablation"] = ablation_part(args)
+        print_ablation(results["ablation"])
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "ablation.json").write_text(json.dumps(results, indent=2))
+        if "ablation" in results:
+            (args.out / "ablation_table.md").write_text(ablation_markdown(results["ablation"]))
+        print(f"wrote {args.out / 'ablation.json'}")
+    return 0
+
+
+def _episode_masks(episodes) -> list[np.ndarray | None]:
+    """The target mask of each episode's first observation (object pixels or visible area)."""
+    from spnav_jax.camera import pixel_rays
+    from spnav_jax.data import episodes as ep
+    from spnav_jax.geometry import Pose2D
+    from spnav_jax.sim import env, render, scene
+    from spnav_vlm.train_lite import goal_mask
+
+    env_cfg = env.EnvConfig()
+    cam = env_cfg.camera
+    rays = np.asarray(pixel_rays(cam))
+    sampler = ep.SamplerConfig()
+    ctxs: dict[int, object] = {}
+    out = []
+    for e in episodes:
+        if e.scene_seed not in ctxs:
+            ctxs[e.scene_seed] = ep.scene_context(
+                scene.generate_scene(e.scene_seed), env_cfg.agent_radius_m
+            )
+        ctx = ctxs[e.scene_seed]
+        pose = (e.start_x, e.start_z, e.start_theta)
+        obs = render.render(ctx.scene.arrays, Pose2D.create(*pose), cam)
+        rgb, depth, inst = (np.asarray(a) for a in obs)
+        view = ep.make_view(ctx, pose, rgb, depth, inst, rays, cam, sampler)
+        out.append(goal_mask(ctx, view, cam, sampler, dataclasses.asdict(e)))
+    return out
+
+
+def _pick_episodes(episodes, n: int):
+    """``n`` episodes, half SpON and half SpAN, spread evenly over the (sorted) split."""
+    out = []
+    for kind in ("object", "area"):
+        eps = sorted((e for e in episodes if e.kind == kind), key=lambda e: e.episode_id)
+        k = min(len(eps), n // 2 if kind == "object" else n - n // 2)
+        if k:
+            idx = np.linspace(0, len(eps) - 1, k).round().astype(int)
+            out += [eps[i] for i in idx]
+    return out
+
+
+def ablation_part(args) -> dict:
+    from tqdm import tqdm
+
+    from spnav_jax.data.episodes import load_episodes
+    from spnav_jax.eval.agents import agent_spec
+    from spnav_jax.eval.metrics import aggregate_by_task
+    from spnav_jax.eval.pointers import OraclePointer, ParsedOraclePointer
+    from spnav_jax.eval.runner import RunConfig, run_episodes
+    from spnav_vlm.navipoint_lite import NaviPointLitePointer
+    from spnav_vlm.reasoners import RuleReasoner
+
+    episodes = _pick_episodes(load_episodes(args.episodes), args.n)
+    masks = _episode_masks(episodes)
+    pointers = {
+        "OraclePointer": OraclePointer(),
+        "ParsedOraclePointer": ParsedOraclePointer(),
+        "NaviPoint-lite": NaviPointLitePointer(args.checkpoint),
+        "Image centre": CentrePointer(),
+        "Random floor pixel": RandomFloorPointer(args.seed),
+    }
+    reasoner = RuleReasoner()
+    spec = agent_spec("spnav")
+    cfg = RunConfig(batch_size=args.batch, seed=args.seed)
+    out: dict = {"n": len(episodes), "episodes_dir": str(args.episodes), "rows": {}}
+    for name, ptr in pointers.items():
+        t0 = time.perf_counter()
+        bar = tqdm(total=len(episodes), desc=name, unit="ep")
+        res = run_episodes(episodes, spec, reasoner, ptr, cfg, on_batch=bar.update)
+        bar.close()
+        hits = {"SpON": [], "SpAN": []}
+        for e, r, m in zip(episodes, res, masks, strict=True):
+            task = "SpON" if e.kind == "object" else "SpAN"
+            hit = False
+            if r.point.ok and m is not None:
+                u, v = r.point.points_uv[0]
+                h, w = m.shape
+                hit = bool(m[min(int(v), h - 1), min(int(u), w - 1)])
+            hits[task].append(hit)
+        agg = aggregate_by_task(r.metrics for r in res)
+        acc = {t: float(np.mean(v)) if v else float("nan") for t, v in hits.items()}
+        acc["Average"] = float(np.nanmean([acc["SpON"], acc["SpAN"]]))
+        out["rows"][name] = {
+            "pointing_accuracy": acc,
+            "metrics": {t: a.to_dict() for t, a in agg.items()},
+            "seconds": time.perf_counter() - t0,
+        }
+    out["masks_missing"] = int(sum(m is None for m in masks))
+    return out
+
+
+def ablation_markdown(res: dict) -> str:
+    tasks = ("SpON", "SpAN", "Average")
+    head = (
+        "| Pointer | "
+        + " | ".join(f"{t} Acc↑ | {t} NE↓ | {t} PL↓ | {t} SPL↑ | {t} SR↑" for t in tasks)
+        + " |"
+    )
+    lines = [head, "|" + "---|" * (1 + 5 * len(tasks))]
+    for name, row in res["rows"].items():
+        cells = [name]
+        for t in tasks:
+            m = row["metrics"][t]
+            cells += [
+                f"{100 * row['pointing_accuracy'][t]:.1f}%",
+                f"{m['ne']:.2f}",
+                f"{m['pl']:.2f}",
+                f"{100 * m['spl']:.1f}",
+                f"{100 * m['sr']:.1f}%",
+            ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def print_ablation(res: dict) -> None:
+    print(f"\nTable 3 ablation on {res['n']} test episodes ({res['episodes_dir']})")
+    print(ablation_markdown(res))
+    oracle = res["rows"]["OraclePointer"]["metrics"]["Average"]["sr"]
+    ours = res["rows"]["NaviPoint-lite"]["metrics"]["Average"]["sr"]
+    ratio = ours / oracle if oracle > 0 else float("nan")
+    print(f"NaviPoint-lite SR / OraclePointer SR = {ratio:.2f} (target >= 0.60)")
+    res["sr_ratio_vs_oracle"] = ratio
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
