@@ -1,0 +1,466 @@
+"""Geodesic distance fields on occupancy grids (the eikonal equation |grad T| = 1).
+
+All backends solve the same first-order upwind (Godunov) discretisation that
+``skfmm.distance(phi, dx=cell_size, order=1)`` solves in the ObjectNav convention (obstacles
+masked, goal cells fixed at 0): for a cell with smaller neighbour values ``a`` (along x) and
+``b`` (along z), in cell units,
+
+    T = min(a, b) + 1                                   if |a - b| >= 1
+    T = (a + b + sqrt(2 - (a - b)^2)) / 2               otherwise,
+
+iterated to its fixed point. The solve runs in cell units (so straight runs add exactly 1) and
+is scaled by ``cell_size`` at the end, which keeps float32 within ~3e-5 m of scikit-fmm's float64
+on 24 m room maps.
+
+Backends (``backend=``):
+  * ``"sweep"``: parallel fast sweeping (Detrixhe, Gibou & Min 2013). The grid is stored skewed
+    so each anti-diagonal is one contiguous row; a sweep updates one whole diagonal per step, in
+    four directions (two skews x forward/backward). Each sweep starts at the first diagonal that
+    a cell changed near in the previous sweep and stops once it is past that region and a
+    diagonal changed nothing; the solve stops at the first sweep that changes nothing (a sweep
+    without change means every cell is at the fixed point, whatever its direction). Latency
+    bound: the right schedule on a CPU.
+  * ``"jacobi"``: every cell updated at once per iteration (~ the longest geodesic in cells
+    iterations). Many cheap, fully parallel steps: the right schedule on a GPU / TPU.
+  * ``"skfmm"``: scikit-fmm ``order=1`` (reference and fallback; float64 internally).
+  * ``"auto"``: ``"sweep"`` when JAX's default backend is the CPU, ``"jacobi"`` otherwise.
+
+Defined results: +inf where a cell is not traversable or not reachable from a goal cell. Goal
+cells that are not traversable are ignored (a goal inside an obstacle is the planner's job to
+snap); with no traversable goal cell, or no traversable cell at all, the whole field is +inf
+and the solve reports converged after 0 iterations. Goals on the map border and one-cell maps
+need nothing special.
+
+Batches: :func:`distance` accepts any leading batch dimensions. On the CPU the maps are split
+over Python threads (one per core by default), each running the jitted single-map solver on its
+share: XLA releases the GIL while it runs, scikit-fmm does not. Inside your own ``jit``, call
+:func:`distance_sweep` / :func:`distance_jacobi`; under ``jax.vmap`` the sweep solver runs the
+batch as a ``lax.map`` (vmapping its data-dependent loops would turn every row access into a
+gather).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from concurrent.futures import ThreadPoolExecutor
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = [
+    "BACKENDS",
+    "DistanceInfo",
+    "distance",
+    "distance_sweep",
+    "distance_jacobi",
+    "distance_skfmm",
+    "default_backend",
+]
+
+logger = logging.getLogger(__name__)
+
+BACKENDS = ("auto", "sweep", "jacobi", "skfmm")
+_JACOBI_CHECK_EVERY = 16
+
+
+class DistanceInfo(NamedTuple):
+    """Solver diagnostics, one entry per map (leading batch shape of the input).
+
+    Attributes:
+      converged: bool; False when the iteration cap stopped the solve first.
+      iterations: int32; directional sweeps ("sweep"), Jacobi steps ("jacobi", a multiple of 16)
+        or 0 ("skfmm", which is exact by construction).
+    """
+
+    converged: jax.Array
+    iterations: jax.Array
+
+
+def default_backend() -> str:
+    """The backend ``"auto"`` resolves to: ``"sweep"`` on a CPU, ``"jacobi"`` on GPU / TPU."""
+    return "sweep" if jax.default_backend() == "cpu" else "jacobi"
+
+
+def _godunov(a: jax.Array, b: jax.Array) -> jax.Array:
+    """Godunov update in cell units from the smaller x-neighbour ``a`` and z-neighbour ``b``.
+
+    Clamping |a - b| at 1 gives exactly min(a, b) + 1 there (sqrt(1) == 1), so no select is
+    needed. Both neighbours +inf gives NaN, which never compares below a cell's value.
+    """
+    lo = jnp.minimum(a, b)
+    dc = jnp.minimum(jnp.abs(a - b), 1.0)
+    return lo + 0.5 * (dc + jnp.sqrt(2.0 - dc * dc))
+
+
+# ----------------------------------------------------------------------------- skewed layout
+# Layout A: F[d + 1, i + 1] = u[i, d - i] for the anti-diagonal d = i + j; layout B is layout A
+# of the column-flipped grid (anti-diagonals of i - j). Row 0 / D + 1 and column 0 / H + 1 are
+# +inf (non-traversable) padding, so neighbour reads never leave the array.
+
+
+def _skew(u: jax.Array, fill) -> jax.Array:
+    """``[H, W]`` -> ``[H + W + 1, H + 2]`` layout A."""
+    h, w = u.shape
+    r = jnp.arange(h + w + 1)[:, None]
+    k = jnp.arange(h + 2)[None, :]
+    i, j = k - 1, r - k
+    valid = (i >= 0) & (i < h) & (j >= 0) & (j < w)
+    return jnp.where(valid, u[jnp.clip(i, 0, h - 1), jnp.clip(j, 0, w - 1)], fill)
+
+
+def _unskew(f: jax.Array, h: int, w: int) -> jax.Array:
+    i = jnp.arange(h)[:, None]
+    j = jnp.arange(w)[None, :]
+    return f[i + j + 1, i + 1]
+
+
+def _flip_layout(f: jax.Array, h: int, w: int, fill) -> jax.Array:
+    """Layout A <-> layout B (an involution): a per-column reversal and shift of the rows."""
+    rows = f.shape[0]
+    r = jnp.arange(rows)[:, None]
+    k = jnp.arange(h + 2)[None, :]
+    src = 2 * (k - 1) + w + 1 - r
+    ok = (src >= 0) & (src < rows) & (k >= 1) & (k <= h)
+    out = jnp.take_along_axis(f, jnp.clip(src, 0, rows - 1), axis=0)
+    return jnp.where(ok, out, fill)
+
+
+def _sweep_once(f, trav, s, r_start, r_edge):
+    """One directional sweep over the rows of a skewed layout.
+
+    ``s`` = +1 walks rows upwards from ``r_start``, -1 downwards. Rows up to ``r_edge`` may hold
+    cells whose neighbours changed; past it the sweep stops at the first row without a change
+    (nothing upstream changed, so nothing further can). Returns the layout, the lowest / highest
+    changed row (``rows`` / -1 when nothing changed) and which columns changed.
+    """
+    rows, width = f.shape
+    h = width - 2
+    r_end = jnp.where(s > 0, rows - 1, 0)
+
+    def cond(c):
+        _, r, _, _, _, last = c
+        past = jnp.where(s > 0, r > r_edge, r < r_edge)
+        return (r != r_end) & ~(past & ~last)
+
+    def body(c):
+        f, r, lo, hi, cols, _ = c
+        prev = jax.lax.dynamic_index_in_dim(f, r - s, 0, keepdims=False)
+        old = jax.lax.dynamic_index_in_dim(f, r, 0, keepdims=False)
+        nxt = jax.lax.dynamic_index_in_dim(f, r + s, 0, keepdims=False)
+        tr = jax.lax.dynamic_index_in_dim(trav, r, 0, keepdims=False)
+        a = jnp.minimum(prev[1:-1], nxt[1:-1])
+        b = jnp.minimum(
+            jax.lax.dynamic_slice_in_dim(prev, 1 - s, h),
+            jax.lax.dynamic_slice_in_dim(nxt, 1 + s, h),
+        )
+        cand = _godunov(a, b)
+        cur = old[1:-1]
+        upd = tr[1:-1] & (cand < cur)
+        f = jax.lax.dynamic_update_slice(f, jnp.where(upd, cand, cur)[None], (r, 1))
+        changed = jnp.any(upd)
+        lo = jnp.where(changed, jnp.minimum(lo, r), lo)
+        hi = jnp.where(changed, jnp.maximum(hi, r), hi)
+        return f, r + s, lo, hi, cols | upd, changed
+
+    init = (f, r_start, rows, -1, jnp.zeros((h,), jnp.bool_), jnp.bool_(True))
+    f, _, lo, hi, cols, _ = jax.lax.while_loop(cond, body, init)
+    return f, lo, hi, cols
+
+
+def _box(mask_rows: jax.Array, mask_cols: jax.Array, h: int, w: int):
+    """Bounding box (i0, i1, j0, j1) of the marked rows / columns, grown by one cell."""
+    ar, ac = jnp.arange(h), jnp.arange(w)
+    i0 = jnp.min(jnp.where(mask_rows, ar, h))
+    i1 = jnp.max(jnp.where(mask_rows, ar, -1))
+    j0 = jnp.min(jnp.where(mask_cols, ac, w))
+    j1 = jnp.max(jnp.where(mask_cols, ac, -1))
+    return (
+        jnp.maximum(i0 - 1, 0),
+        jnp.minimum(i1 + 1, h - 1),
+        jnp.maximum(j0 - 1, 0),
+        jnp.minimum(j1 + 1, w - 1),
+    )
+
+
+def _sweep_cells(trav: jax.Array, goal: jax.Array, max_sweeps: int):
+    """Fast sweeping in cell units: ``(dist[H, W], converged, sweeps)``."""
+    h, w = trav.shape
+    src = goal & trav
+    f0 = _skew(jnp.where(src, 0.0, jnp.inf).astype(jnp.float32), jnp.inf)
+    trav_a = _skew(trav, False)
+    trav_b = _flip_layout(trav_a, h, w, False)
+    box0 = _box(jnp.any(src, axis=1), jnp.any(src, axis=0), h, w)
+
+    def body(c):
+        f, n, box, _, layout = c
+        i0, i1, j0, j1 = box
+        k = n % 4
+        new_layout = k // 2
+        f = jax.lax.cond(
+            new_layout != layout, lambda f: _flip_layout(f, h, w, jnp.inf), lambda f: f, f
+        )
+        tr = jnp.where(new_layout == 0, trav_a, trav_b)
+        # Rows (anti-diagonals + 1) the dirty box spans in this layout.
+        lo = jnp.where(new_layout == 0, i0 + j0, i0 + w - 1 - j1) + 1
+        hi = jnp.where(new_layout == 0, i1 + j1, i1 + w - 1 - j0) + 1
+        s = jnp.where(k % 2 == 0, 1, -1)
+        f, clo, chi, cols = _sweep_once(
+            f, tr, s, jnp.where(s > 0, lo, hi), jnp.where(s > 0, hi, lo)
+        )
+        # Changed cells: grid rows from `cols`, columns bounded by the changed diagonals.
+        ai = jnp.arange(h)
+        ci0 = jnp.min(jnp.where(cols, ai, h))
+        ci1 = jnp.max(jnp.where(cols, ai, -1))
+        jl, jh = (clo - 1) - ci1, (chi - 1) - ci0
+        cj0 = jnp.where(new_layout == 0, jl, w - 1 - jh)
+        cj1 = jnp.where(new_layout == 0, jh, w - 1 - jl)
+        box = (
+            jnp.maximum(ci0 - 1, 0),
+            jnp.minimum(ci1 + 1, h - 1),
+            jnp.maximum(cj0 - 1, 0),
+            jnp.minimum(cj1 + 1, w - 1),
+        )
+        return f, n + 1, box, chi >= 0, new_layout
+
+    any_src = jnp.any(src)
+    init = (f0, jnp.int32(0), box0, any_src, jnp.int32(0))
+    f, n, _, changed, layout = jax.lax.while_loop(lambda c: c[3] & (c[1] < max_sweeps), body, init)
+    f = jax.lax.cond(layout == 1, lambda f: _flip_layout(f, h, w, jnp.inf), lambda f: f, f)
+    # The last sweep changing nothing is the fixed point; with no source there is nothing to do.
+    return _unskew(f, h, w), ~changed, n
+
+
+def _default_iters(h: int, w: int, backend: str) -> int:
+    # Sweeps: each 4-direction iteration carries characteristics around one more turn; H + W
+    # iterations cover mazes (a 480 x 480 maze with 6-cell corridors needs ~115).
+    # Jacobi: one step per cell of the longest geodesic, which is below H * W.
+    return h + w if backend == "sweep" else h * w
+
+
+def _check_single(trav: jax.Array, goal: jax.Array) -> tuple[jax.Array, jax.Array]:
+    trav = jnp.asarray(trav)
+    goal = jnp.asarray(goal)
+    if trav.ndim != 2 or trav.shape != goal.shape:
+        raise ValueError(
+            f"traversable and goal must both be [H, W] with the same shape, got {trav.shape} "
+            f"and {goal.shape}"
+        )
+    if 0 in trav.shape:
+        raise ValueError(f"map must have at least one cell, got shape {trav.shape}")
+    return trav.astype(jnp.bool_), goal.astype(jnp.bool_)
+
+
+def distance_sweep(
+    traversable: jax.Array,
+    goal: jax.Array,
+    cell_size,
+    max_iters: int | None = None,
+    return_info: bool = False,
+):
+    """Fast-sweeping distance for one map; pure and jittable (use inside your own jit).
+
+    Args:
+      traversable: ``[H, W]`` bool.
+      goal: ``[H, W]`` bool goal cells (only traversable ones count).
+      cell_size: metres per cell (a Python float or a traced scalar).
+      max_iters: cap on 4-direction iterations (static); None: ``H + W``.
+      return_info: also return a :class:`DistanceInfo`.
+
+    Returns:
+      ``dist[H, W]`` float32 metres (+inf unreachable), and the info when asked. Under
+      ``jax.vmap`` the batch runs as a ``lax.map`` of this solver.
+    """
+    trav, goal = _check_single(traversable, goal)
+    h, w = trav.shape
+    iters = _default_iters(h, w, "sweep") if max_iters is None else int(max_iters)
+    if iters < 1:
+        raise ValueError(f"max_iters must be >= 1, got {max_iters}")
+    max_sweeps = 4 * iters
+
+    @jax.custom_batching.custom_vmap
+    def solve(t, g):
+        return _sweep_cells(t, g, max_sweeps)
+
+    @solve.def_vmap
+    def _solve_vmap(axis_size, in_batched, t, g):
+        t = t if in_batched[0] else jnp.broadcast_to(t, (axis_size,) + t.shape)
+        g = g if in_batched[1] else jnp.broadcast_to(g, (axis_size,) + g.shape)
+        out = jax.lax.map(lambda x: solve(x[0], x[1]), (t, g))
+        return out, (True, True, True)
+
+    cells, converged, sweeps = solve(trav, goal)
+    dist = cells * jnp.asarray(cell_size, jnp.float32)
+    if return_info:
+        return dist, DistanceInfo(converged, sweeps)
+    return dist
+
+
+def _jacobi_cells(trav: jax.Array, goal: jax.Array, max_steps: int):
+    src = goal & trav
+    u0 = jnp.pad(jnp.where(src, 0.0, jnp.inf).astype(jnp.float32), 1, constant_values=jnp.inf)
+    tp = jnp.pad(trav, 1, constant_values=False)
+
+    def step(_, u):
+        a = jnp.minimum(u[1:-1, :-2], u[1:-1, 2:])
+        b = jnp.minimum(u[:-2, 1:-1], u[2:, 1:-1])
+        cur = u[1:-1, 1:-1]
+        cand = _godunov(a, b)
+        # A comparison, not jnp.minimum: the candidate is NaN where both neighbours are +inf.
+        return u.at[1:-1, 1:-1].set(jnp.where(tp[1:-1, 1:-1] & (cand < cur), cand, cur))
+
+    def body(c):
+        u, n, _ = c
+        nu = jax.lax.fori_loop(0, _JACOBI_CHECK_EVERY, step, u)
+        return nu, n + _JACOBI_CHECK_EVERY, jnp.any(nu < u)
+
+    u, n, changed = jax.lax.while_loop(
+        lambda c: c[2] & (c[1] < max_steps), body, (u0, jnp.int32(0), jnp.any(src))
+    )
+    return u[1:-1, 1:-1], ~changed, n
+
+
+def distance_jacobi(
+    traversable: jax.Array,
+    goal: jax.Array,
+    cell_size,
+    max_iters: int | None = None,
+    return_info: bool = False,
+):
+    """Jacobi-iteration distance for one map; pure, jittable and vmappable.
+
+    Same arguments and result as :func:`distance_sweep`; ``max_iters`` caps Jacobi steps
+    (checked every 16), default ``H * W``.
+    """
+    trav, goal = _check_single(traversable, goal)
+    h, w = trav.shape
+    iters = _default_iters(h, w, "jacobi") if max_iters is None else int(max_iters)
+    if iters < 1:
+        raise ValueError(f"max_iters must be >= 1, got {max_iters}")
+    cells, converged, steps = _jacobi_cells(trav, goal, iters)
+    dist = cells * jnp.asarray(cell_size, jnp.float32)
+    if return_info:
+        return dist, DistanceInfo(converged, steps)
+    return dist
+
+
+_distance_sweep_jit = jax.jit(distance_sweep, static_argnames=("max_iters", "return_info"))
+_distance_jacobi_jit = jax.jit(distance_jacobi, static_argnames=("max_iters", "return_info"))
+
+
+def distance_skfmm(traversable: np.ndarray, goal: np.ndarray, cell_size: float, order: int = 1):
+    """scikit-fmm in the ObjectNav convention for one map: float64 ``[H, W]``, +inf unreachable.
+
+    Obstacles are masked, traversable goal cells set to 0. ``order=2`` is what ObjectNav planners
+    call by default; it solves a different (second-order) discretisation.
+    """
+    import numpy.ma as ma
+    import skfmm
+
+    trav = np.asarray(traversable, dtype=bool)
+    src = trav & np.asarray(goal, dtype=bool)
+    if not src.any():
+        return np.full(trav.shape, np.inf)
+    phi = ma.masked_array(np.ones(trav.shape), mask=~trav)
+    phi[src] = 0.0
+    d = skfmm.distance(phi, dx=float(cell_size), order=order)
+    return ma.filled(ma.masked_invalid(d), np.inf).astype(np.float64)
+
+
+def _num_threads(n_maps: int, num_threads: int | None) -> int:
+    if num_threads is None:
+        try:
+            cores = len(os.sched_getaffinity(0))
+        except AttributeError:  # not on Linux
+            cores = os.cpu_count() or 1
+        num_threads = cores
+    if num_threads < 1:
+        raise ValueError(f"num_threads must be >= 1, got {num_threads}")
+    return max(1, min(num_threads, n_maps))
+
+
+def distance(
+    traversable,
+    goal,
+    cell_size: float,
+    *,
+    backend: str = "auto",
+    max_iters: int | None = None,
+    return_info: bool = False,
+    num_threads: int | None = None,
+):
+    """Geodesic distance in metres from the goal cells, for one map or a batch.
+
+    Args:
+      traversable: ``[..., H, W]`` bool (numpy or JAX): cells the agent may occupy.
+      goal: ``[..., H, W]`` bool, same shape: goal cells (only traversable ones count).
+      cell_size: metres per cell, > 0.
+      backend: ``"auto"`` | ``"sweep"`` | ``"jacobi"`` | ``"skfmm"`` (see the module docstring).
+      max_iters: iteration cap (see :func:`distance_sweep` / :func:`distance_jacobi`); ignored by
+        ``"skfmm"``.
+      return_info: also return a :class:`DistanceInfo` with leading shape ``[...]``.
+      num_threads: threads a batch is split over (default: one per available core).
+
+    Returns:
+      ``dist[..., H, W]`` float32 jax.Array, +inf where not traversable / unreachable; with
+      ``return_info``, ``(dist, info)``.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if not (isinstance(cell_size, (int, float)) and cell_size > 0 and math.isfinite(cell_size)):
+        raise ValueError(f"cell_size must be a positive finite number, got {cell_size!r}")
+    trav = np.asarray(traversable)
+    goal_np = np.asarray(goal)
+    if trav.shape != goal_np.shape or trav.ndim < 2:
+        raise ValueError(
+            f"traversable and goal must have the same shape [..., H, W], got {trav.shape} and "
+            f"{goal_np.shape}"
+        )
+    if 0 in trav.shape[-2:]:
+        raise ValueError(f"map must have at least one cell, got shape {trav.shape}")
+    if trav.dtype != np.bool_ or goal_np.dtype != np.bool_:
+        raise TypeError(f"traversable and goal must be bool, got {trav.dtype} and {goal_np.dtype}")
+    if max_iters is not None and int(max_iters) < 1:
+        raise ValueError(f"max_iters must be >= 1, got {max_iters}")
+    lead, (h, w) = trav.shape[:-2], trav.shape[-2:]
+    flat_t = trav.reshape((-1, h, w))
+    flat_g = goal_np.reshape((-1, h, w))
+    n = flat_t.shape[0]
+    if backend == "auto":
+        backend = default_backend()
+
+    if backend == "skfmm":
+        dists = [distance_skfmm(t, g, cell_size) for t, g in zip(flat_t, flat_g, strict=True)]
+        dist = jnp.asarray(np.stack(dists).astype(np.float32)).reshape(trav.shape)
+        info = DistanceInfo(jnp.ones(lead, jnp.bool_), jnp.zeros(lead, jnp.int32))
+        return (dist, info) if return_info else dist
+
+    fn = _distance_sweep_jit if backend == "sweep" else _distance_jacobi_jit
+    mi = None if max_iters is None else int(max_iters)
+
+    def solve_range(idx: range):
+        outs = [fn(flat_t[i], flat_g[i], cell_size, max_iters=mi, return_info=True) for i in idx]
+        return jax.block_until_ready(outs)
+
+    threads = _num_threads(n, num_threads) if jax.default_backend() == "cpu" else 1
+    if threads == 1:
+        outs = solve_range(range(n))
+    else:
+        chunks = [range(k, n, threads) for k in range(threads)]
+        with ThreadPoolExecutor(threads) as pool:
+            parts = list(pool.map(solve_range, chunks))
+        outs = [None] * n
+        for chunk, part in zip(chunks, parts, strict=True):
+            for i, o in zip(chunk, part, strict=True):
+                outs[i] = o
+    dist = jnp.stack([o[0] for o in outs]).reshape(trav.shape)
+    info = DistanceInfo(
+        jnp.stack([o[1].converged for o in outs]).reshape(lead),
+        jnp.stack([o[1].iterations for o in outs]).reshape(lead),
+    )
+    if not bool(jnp.all(info.converged)):
+        logger.warning("eikonal %s solve hit max_iters=%s before converging", backend, max_iters)
+    return (dist, info) if return_info else dist
