@@ -132,6 +132,19 @@ def _find_spans(
     return spans
 
 
+def _encode_many(encoder: Callable[[list[str]], np.ndarray], texts: list[str]) -> np.ndarray:
+    """``encoder(texts)``, batched through sentence-transformers when the encoder wraps one.
+
+    :class:`MiniLMEncoder` encodes (and memoises) one text per forward pass, ~20x slower than one
+    batch for the ~150 label phrases on a loaded 2-core CPU.
+    """
+    model = getattr(encoder, "_model", None)
+    if model is not None and hasattr(model, "encode"):
+        vecs = model.encode(texts, normalize_embeddings=True, convert_to_numpy=True, batch_size=256)
+        return np.asarray(vecs, np.float32)
+    return np.asarray(encoder(texts), np.float32)
+
+
 def try_default_encoder() -> Callable[[list[str]], np.ndarray] | None:
     """The packaged MiniLM encoder, or None (synonym-only mode) when it cannot be loaded."""
     try:
@@ -151,6 +164,9 @@ class Grounder:
         synonym-only mode.
       threshold: the smallest cosine an embedding match needs.
       vocabulary: every objectType the grounder knows (default: ``OBJECT_TYPES``).
+      encoder_factory: a zero-argument callable returning an encoder or None, called the first time
+        an embedding is needed (so synonym-grounded phrases never pay for loading a model); e.g.
+        :func:`try_default_encoder`.
     """
 
     def __init__(
@@ -158,10 +174,12 @@ class Grounder:
         encoder: Callable[[list[str]], np.ndarray] | None = None,
         threshold: float = 0.55,
         vocabulary: Sequence[str] = OBJECT_TYPES,
+        encoder_factory: Callable[[], Callable[[list[str]], np.ndarray] | None] | None = None,
     ) -> None:
         if not 0.0 <= threshold <= 1.0:
             raise ValueError(f"threshold must lie in [0, 1], got {threshold}")
         self.encoder = encoder
+        self._encoder_factory = encoder_factory
         self.threshold = float(threshold)
         self.vocabulary = tuple(vocabulary)
         self._labels = _label_table(self.vocabulary)
@@ -197,7 +215,7 @@ class Grounder:
                     rows.append(t)
                     texts.append(label)
             self._label_rows = tuple(rows)
-            self._label_vecs = np.asarray(self.encoder(texts), np.float32)
+            self._label_vecs = _encode_many(self.encoder, texts)
         return self._label_rows, self._label_vecs
 
     def _embedding(self, phrase: str, allowed: set[str]) -> tuple[str | None, float]:
@@ -211,8 +229,12 @@ class Grounder:
         return best_t, max(0.0, min(1.0, best_s))
 
     # -- public -------------------------------------------------------------------------------
-    def __call__(self, phrase: str, categories: Sequence[str] | None = None) -> Grounding:
+    def __call__(
+        self, phrase: str, categories: Sequence[str] | None = None, use_embeddings: bool = True
+    ) -> Grounding:
         """Ground ``phrase``; ``categories`` restricts the answer to those objectTypes.
+
+        ``use_embeddings=False`` stops after the synonym and supercategory steps.
 
         Unknown names in ``categories`` are kept (a scene may have types our vocabulary lacks; they
         ground by their CamelCase name and by embedding).
@@ -248,6 +270,11 @@ class Grounder:
                         break
         if sup is not None:
             return Grounding(sup, 0.9, "supercategory", norm)
+        if not use_embeddings:
+            return Grounding(None, 0.0, "none", norm)
+        if self.encoder is None and self._encoder_factory is not None:
+            factory, self._encoder_factory = self._encoder_factory, None
+            self.encoder = factory()
         if self.encoder is None or not allowed:
             return Grounding(None, 0.0, "none", norm)
         best, score = self._embedding(" ".join(tokens), allowed)

@@ -100,9 +100,11 @@ class RuleReasoner:
             return GoalDescription.no_goal(instruction)
         return best[1]
 
-    def _ground(self, phrase: str, categories: list[str] | None) -> Grounding:
+    def _ground(
+        self, phrase: str, categories: list[str] | None, use_embeddings: bool = True
+    ) -> Grounding:
         phrase = re.sub(r"\b(?:one|ones)\b", " ", phrase)
-        return self.grounder(phrase, categories)
+        return self.grounder(phrase, categories, use_embeddings=use_embeddings)
 
     def _parse_clause(self, clause: str, categories: list[str] | None) -> GoalDescription | None:
         c = rp.strip_intent(clause)
@@ -130,7 +132,12 @@ class RuleReasoner:
         if primary is not None and primary.strength <= 1 and rp.is_room(ref_phrase or ""):
             relation, ref_phrase = None, None  # "the sofa in the living room"
         area = rp.area_noun(target_phrase)
-        target_g = self._ground(target_phrase, categories) if target_phrase else None
+        # an area phrase names an object only through a synonym ("tea area"), never by embedding
+        target_g = (
+            self._ground(target_phrase, categories, use_embeddings=area is None)
+            if target_phrase
+            else None
+        )
         if area is not None and target_g is not None and target_g.ok:
             # "tea area" is a CoffeeTable: an object synonym that covers the area word wins
             spans = self.grounder.synonym_spans(target_phrase.split())
@@ -293,6 +300,15 @@ def _norm_relation(value: Any) -> str | None:
         "front": "in_front_of",
         "nearer": "closer",
         "closest": "closer",
+        "nearest": "closer",
+        "near_to": "near",
+        "on_top": "above",
+        "over": "above",
+        "underneath": "below",
+        "beneath": "below",
+        "next": "next_to",
+        "beside_of": "next_to",
+        "in_back_of": "behind",
         "further": "farther",
         "farthest": "farther",
         "close_to": "near",
@@ -329,6 +345,8 @@ def goal_from_json(
         return GoalDescription.no_goal(instruction)
     if kind == "area" and reference is None and relation is not None:
         relation = None
+    if kind == "object" and relation is not None and reference is None:
+        reference = target  # the RuleReasoner's convention: relative to the target's own kind
     text = obj.get("text")
     text = text.strip() if isinstance(text, str) and text.strip() else instruction
     return GoalDescription(kind, target, relation, reference, text, float(min(ts, rs, 1.0)))

@@ -107,3 +107,27 @@ def make_tiny_qwen(out_dir: str | Path, seed: int = 0) -> Path:
         size={"shortest_edge": 56 * 56, "longest_edge": 112 * 112}
     ).save_pretrained(str(out))
     return out
+
+
+def make_tiny_chat_lm(out_dir: str | Path, seed: int = 0) -> Path:
+    """Save a random 2-layer Qwen2 causal LM with the tiny BPE tokenizer and a chat template."""
+    import torch
+    from transformers import Qwen2Config, Qwen2ForCausalLM
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    tok = make_tokenizer(out)
+    cfg = Qwen2Config(
+        vocab_size=len(tok),
+        hidden_size=32,
+        intermediate_size=64,
+        num_hidden_layers=2,
+        num_attention_heads=2,
+        num_key_value_heads=1,
+        max_position_embeddings=2048,
+        eos_token_id=tok.convert_tokens_to_ids("<|im_end|>"),
+        pad_token_id=tok.convert_tokens_to_ids("<|endoftext|>"),
+    )
+    torch.manual_seed(seed)
+    Qwen2ForCausalLM(cfg).save_pretrained(str(out))
+    return out

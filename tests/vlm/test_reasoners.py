@@ -1,0 +1,250 @@
+"""RuleReasoner on the issue's phrasings and the hand-written set; JSON extraction; model reasoners."""
+
+import json
+import logging
+import threading
+import time
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from spnav_jax.eval.protocols import GoalDescription, Reasoner
+from spnav_vlm.grounding import Grounder
+from spnav_vlm.reasoner_eval import load_labelled, score_reasoner
+from spnav_vlm.reasoners import (
+    OpenAIReasoner,
+    RuleReasoner,
+    TransformersReasoner,
+    extract_json,
+    goal_from_json,
+)
+
+HANDWRITTEN = Path(__file__).resolve().parents[1] / "data" / "instructions_handwritten.jsonl"
+
+
+@pytest.fixture(scope="module")
+def rule(minilm):
+    return RuleReasoner(Grounder(minilm))
+
+
+def _fields(g):
+    return (g.kind, g.target, g.relation, g.reference)
+
+
+@pytest.mark.parametrize(
+    ("instruction", "want"),
+    [
+        ("Wait for me in the open space left of the sofa", ("area", None, "left_of", "Sofa")),
+        ("bring me the mug on the right of the laptop", ("object", "Mug", "right_of", "Laptop")),
+        ("I want to sit on the blue chair on the left", ("object", "Chair", "left_of", "Chair")),
+        ("Put the cup on the closer table", ("object", "DiningTable", "closer", "DiningTable")),
+        ("Wait for me around the door", ("area", None, "near", "Door")),
+        ("Go to the free area on top of the desk", ("area", None, "above", "Desk")),
+        ("find the empty spot under the window", ("area", None, "below", "Window")),
+        ("the chair beside the bed", ("object", "Chair", "next_to", "Bed")),
+        ("go to the lamp close to the couch", ("object", "FloorLamp", "near", "Sofa")),
+        ("stand behind the tv", ("area", None, "behind", "Television")),
+        ("Go to the nearer one of the two armchairs", ("object", "ArmChair", "closer", "ArmChair")),
+        ("get me the farther mug", ("object", "Mug", "farther", "Mug")),
+        (
+            "the vase on the left side of the tea table",
+            ("object", "Vase", "left_of", "CoffeeTable"),
+        ),
+    ],
+)
+def test_issue_phrasings(rule, instruction, want):
+    g = rule(instruction)
+    assert g.status == "ok" and _fields(g) == want, g
+    assert 0 < g.confidence <= 1 and g.text
+
+
+def test_goal_text_is_the_goal_phrase(rule):
+    g = rule("Please wait for me in the open space on the left side of the sofa, thanks!")
+    assert g.text == "the open space on the left side of the sofa"
+    assert rule("Wait for me around the door").text == "the free space around the door"
+
+
+def test_categories_ground_free_words(rule):
+    g = rule("grab the fruit from the bowl", ["Apple", "Bowl", "DiningTable"])
+    assert (g.target, g.reference) == ("Apple", "Bowl")
+    g = rule("go to the cupboard", ["Dresser", "Bed", "SideTable"])
+    assert g.target == "Dresser" and g.confidence < 1.0
+
+
+@pytest.mark.parametrize("junk", ["", "   ", "hello there", "What time is it?", "42", "!!!"])
+def test_unparseable_gives_no_goal(rule, junk):
+    g = rule(junk)
+    assert g.status == "no_goal" and g.confidence == 0.0
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.text(max_size=120))
+def test_any_text_gives_a_goal_description(text):
+    g = RuleReasoner()(text)
+    assert isinstance(g, GoalDescription) and 0.0 <= g.confidence <= 1.0
+
+
+def test_protocol():
+    assert isinstance(RuleReasoner(), Reasoner)
+
+
+# Pinned accuracy on the hand-written instructions: the reached level minus a small margin.
+# Reached (2026-12-13): MiniLM grounding 1.00 exact; synonym-only 0.985 exact.
+def test_handwritten_accuracy_with_minilm(rule):
+    records = load_labelled(HANDWRITTEN)
+    assert len(records) >= 100
+    res = score_reasoner(rule, records)
+    acc = res["accuracy"]
+    assert acc["exact"] >= 0.96, res["failures"]
+    for f in ("status", "kind", "target", "relation", "reference"):
+        assert acc[f] >= 0.97, (f, res["failures"])
+
+
+def test_handwritten_accuracy_synonym_only():
+    res = score_reasoner(RuleReasoner(Grounder(None)), load_labelled(HANDWRITTEN))
+    assert res["accuracy"]["exact"] >= 0.95, res["failures"]
+
+
+# ---------------------------------------------------------------------------------------------
+# JSON goals from model output
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "reply",
+    [
+        '{"kind": "area", "target": null, "relation": "left_of", "reference": "Sofa", '
+        '"text": "the open space left of the sofa"}',
+        'Sure! Here is the goal:\n```json\n{"kind": "area", "target": null, "relation": '
+        '"left of", "reference": "couch", "text": "the open space left of the sofa",}\n```',
+        "I think {'kind': 'area', 'target': None, 'relation': 'left', 'reference': 'Sofa', "
+        "'text': 'the open space left of the sofa'} is right. {\"other\": 1}",
+    ],
+)
+def test_extract_json_from_messy_output(reply):
+    obj = extract_json(reply)
+    g = goal_from_json(obj, "instr", Grounder(None), None)
+    assert _fields(g) == ("area", None, "left_of", "Sofa")
+    assert g.text == "the open space left of the sofa"
+
+
+@pytest.mark.parametrize("reply", ["", "no json here", "{broken", '{"kind": "object"}', "[1, 2]"])
+def test_bad_model_output_is_no_goal(reply):
+    g = goal_from_json(extract_json(reply), "instr", Grounder(None), None)
+    assert g.status == "no_goal"
+
+
+def test_json_names_grounded_into_categories():
+    obj = {"kind": "object", "target": "couch", "relation": "nearest", "reference": None}
+    g = goal_from_json(obj, "go to the couch", Grounder(None), ["Sofa", "Bed"])
+    assert (g.target, g.relation, g.text) == ("Sofa", "closer", "go to the couch")
+
+
+def test_transformers_reasoner_on_tiny_chat_model(tmp_path):
+    pytest.importorskip("transformers")
+    from tests.vlm.tiny_qwen import make_tiny_chat_lm
+
+    path = make_tiny_chat_lm(tmp_path / "lm")
+    r = TransformersReasoner(path, max_new_tokens=8)
+    reply = r.generate("go to the sofa", ["Sofa"])
+    assert isinstance(reply, str)
+    assert isinstance(r("go to the sofa", ["Sofa"]), GoalDescription)  # random model: any goal
+    r.generate = lambda *a: 'ok ```{"kind":"object","target":"Sofa","relation":null}```'
+    assert _fields(r("go to the sofa", ["Sofa"])) == ("object", "Sofa", None, None)
+    with pytest.raises(FileNotFoundError):
+        TransformersReasoner(tmp_path / "missing")
+
+
+# ---------------------------------------------------------------------------------------------
+# OpenAI-compatible endpoint on loopback
+# ---------------------------------------------------------------------------------------------
+class _Server:
+    """A chat-completions server on 127.0.0.1 that plays a script of (status, delay_s)."""
+
+    def __init__(self, script, content):
+        self.script = list(script)
+        self.content = content
+        self.requests = []
+        outer = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def do_POST(self):  # noqa: N802
+                body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
+                outer.requests.append((self.path, dict(self.headers), body))
+                status, delay = outer.script.pop(0) if outer.script else (200, 0.0)
+                time.sleep(delay)
+                if status != 200:
+                    self.send_response(status)
+                    self.end_headers()
+                    return
+                reply = {"choices": [{"message": {"role": "assistant", "content": outer.content}}]}
+                data = json.dumps(reply).encode()
+                self.send_response(200)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(data)))
+                self.end_headers()
+                try:
+                    self.wfile.write(data)
+                except (BrokenPipeError, ConnectionResetError):
+                    pass
+
+            def log_message(self, *args):
+                pass
+
+        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.url = f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
+        self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.httpd.shutdown()
+        self.httpd.server_close()
+
+
+GOAL_JSON = '{"kind": "object", "target": "Mug", "relation": "right_of", "reference": "Laptop"}'
+
+
+def test_openai_retries_after_500_and_sends_the_key(monkeypatch, caplog):
+    monkeypatch.setenv("SPNAV_TEST_KEY", "sk-secret-123")
+    caplog.set_level(logging.DEBUG)
+    with _Server([(500, 0.0), (200, 0.0)], "Here: " + GOAL_JSON) as srv:
+        r = OpenAIReasoner("gpt-test", srv.url, "SPNAV_TEST_KEY", timeout_s=5, backoff_s=0.01)
+        g = r("bring me the mug right of the laptop", ["Mug", "Laptop"])
+    assert _fields(g) == ("object", "Mug", "right_of", "Laptop")
+    assert len(srv.requests) == 2
+    path, headers, body = srv.requests[-1]
+    assert path == "/v1/chat/completions"
+    assert headers["Authorization"] == "Bearer sk-secret-123"
+    assert body["model"] == "gpt-test" and body["messages"][-1]["role"] == "user"
+    assert "Mug, Laptop" in body["messages"][0]["content"]
+    assert "sk-secret-123" not in caplog.text and "sk-secret-123" not in repr(r)
+
+
+def test_openai_timeout_then_gives_up(caplog):
+    with _Server([(200, 1.5), (200, 1.5)], GOAL_JSON) as srv:
+        r = OpenAIReasoner(
+            "m", srv.url, "SPNAV_NO_SUCH_KEY", timeout_s=0.2, retries=1, backoff_s=0.01
+        )
+        g = r("bring me the mug", None)
+    assert g.status == "no_goal"
+    assert len(srv.requests) == 2
+    assert "Authorization" not in srv.requests[0][1]
+
+
+def test_openai_timeout_then_success():
+    with _Server([(200, 1.5)], GOAL_JSON) as srv:
+        r = OpenAIReasoner("m", srv.url, timeout_s=0.3, retries=2, backoff_s=0.01)
+        assert r("bring me the mug", None).target == "Mug"
+
+
+def test_openai_client_error_is_not_retried():
+    with _Server([(400, 0.0)], GOAL_JSON) as srv:
+        r = OpenAIReasoner("m", srv.url, retries=3, backoff_s=0.01)
+        assert r("x", None).status == "no_goal"
+    assert len(srv.requests) == 1
+    with pytest.raises(ValueError, match="timeout_s"):
+        OpenAIReasoner(timeout_s=0)
