@@ -20,14 +20,15 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from spnav_jax.camera import Camera, depth_to_points
-from spnav_jax.geometry import Pose2D, ego_to_world, world_to_cell
+from spnav_jax.camera import Camera, pixel_rays
+from spnav_jax.geometry import Pose2D
 
 __all__ = [
     "MapConfig",
     "MapState",
     "init",
     "fuse",
+    "fuse_batch",
     "frame_codes",
     "obstacle_probability",
     "obstacle",
@@ -129,38 +130,83 @@ def init(config: MapConfig) -> MapState:
     return MapState(jnp.zeros((s, s), jnp.float32), jnp.zeros((s, s), jnp.bool_))
 
 
+def _pixel_cells(
+    depth: jax.Array, pose: Pose2D, camera: Camera, config: MapConfig
+) -> tuple[jax.Array, jax.Array]:
+    """Per pixel: flat map index ``row * S + col`` (``S * S`` where dropped) and its CODE_*.
+
+    Returns ``flat[H, W]`` int32 in ``[0, S * S]`` and ``codes[H, W]`` uint8. The arithmetic is
+    :func:`depth_to_points` followed by eq. 7 and :func:`world_to_cell`, folded so that the
+    per-pixel work is a few multiply-adds: the per-frame scalars and the per-camera rays are
+    computed once and kept out of the per-pixel loop by an optimisation barrier (without it XLA
+    recomputes sin / cos / tan in every pixel, ~1.5x slower).
+    """
+    s = config.size
+    inv_res = 1.0 / config.resolution
+    x0, z0 = config.origin_xz
+    rays = pixel_rays(camera)
+    cos_t, sin_t, off_col, off_row, cam_h = jax.lax.optimization_barrier(
+        (
+            jnp.cos(pose.theta) * inv_res,
+            jnp.sin(pose.theta) * inv_res,
+            (pose.x - x0) * inv_res,
+            (pose.z - z0) * inv_res,
+            jnp.asarray(camera.height_m, jnp.float32),
+        )
+    )
+    ray_fwd, ray_left, ray_up = jax.lax.optimization_barrier(
+        (rays[..., 0], rays[..., 1], rays[..., 2])
+    )
+    depth = depth.astype(jnp.float32)
+    # NaN and +-inf compare false: this is isfinite & (> 0) & (<= max) in two comparisons.
+    valid = (depth > 0.0) & (depth <= config.max_depth_m)
+    d = jnp.where(valid, depth, 0.0)
+    fwd, left = d * ray_fwd, d * ray_left
+    col_f = cos_t * fwd - sin_t * left + off_col
+    row_f = sin_t * fwd + cos_t * left + off_row
+    up = d * ray_up + cam_h
+    # Compare in float before casting: a NaN or huge pose must not reach the int cast, and
+    # trunc == floor for the non-negative values that survive. Negative cells are dropped here,
+    # never wrapped.
+    inside = valid & (row_f >= 0) & (row_f < s) & (col_f >= 0) & (col_f < s)
+    is_obstacle = (up >= config.obstacle_min_m) & (up <= config.obstacle_max_m)
+    is_floor = up < config.floor_max_m
+    keep = inside & (is_obstacle | is_floor)
+    flat = jnp.where(keep, row_f.astype(jnp.int32) * s + col_f.astype(jnp.int32), s * s)
+    codes = jnp.where(
+        keep,
+        jnp.where(is_obstacle, jnp.uint8(CODE_OBSTACLE), jnp.uint8(CODE_FLOOR)),
+        jnp.uint8(CODE_NONE),
+    )
+    return flat, codes
+
+
 def frame_codes(
     depth: jax.Array, pose: Pose2D, camera: Camera, config: MapConfig
 ) -> tuple[jax.Array, jax.Array]:
     """Classify each pixel's point and find its map cell.
 
-    Returns ``cells[H, W, 2]`` int32 (row, col), with ``config.size`` (out of range) for pixels
-    that are invalid or fall outside the map, and ``codes[H, W]`` uint8 (CODE_*).
+    Returns ``cells[H, W, 2]`` int32 (row, col), with ``config.size`` (out of range) in both for
+    pixels that are invalid, ignored by height, or fall outside the map, and ``codes[H, W]``
+    uint8 (CODE_*, CODE_NONE for those pixels).
     """
-    points, valid = depth_to_points(depth, camera, config.max_depth_m)
-    xw, zw = ego_to_world(points[..., 0], points[..., 1], pose)
-    row, col = world_to_cell(xw, zw, config.origin_xz, config.resolution)
+    flat, codes = _pixel_cells(jnp.asarray(depth), pose, camera, config)
     s = config.size
-    up = points[..., 2]
-    inside = valid & (row >= 0) & (row < s) & (col >= 0) & (col < s)
-    is_floor = up < config.floor_max_m
-    is_obstacle = (up >= config.obstacle_min_m) & (up <= config.obstacle_max_m)
-    codes = jnp.where(is_obstacle, CODE_OBSTACLE, jnp.where(is_floor, CODE_FLOOR, CODE_NONE))
-    keep = inside & (codes > 0)
-    # Negative indices would wrap under .at[]; send every dropped pixel to a positive
-    # out-of-range index instead, which mode="drop" discards.
-    row = jnp.where(keep, row, s)
-    col = jnp.where(keep, col, s)
-    return jnp.stack([row, col], axis=-1), jnp.where(keep, codes, CODE_NONE).astype(jnp.uint8)
+    dropped = flat == s * s
+    row = jnp.where(dropped, s, flat // s)
+    col = jnp.where(dropped, s, flat % s)
+    return jnp.stack([row, col], axis=-1), codes
 
 
-def _fuse(
-    state: MapState, depth: jax.Array, pose: Pose2D, camera: Camera, config: MapConfig
-) -> MapState:
-    cells, codes = frame_codes(depth, pose, camera, config)
-    s = config.size
-    # Keep the index arrays 2-D: flattening them made the scatter ~2.5x slower on CPU.
-    frame = jnp.zeros((s, s), jnp.uint8).at[cells[..., 0], cells[..., 1]].max(codes, mode="drop")
+def _frame_map(flat: jax.Array, codes: jax.Array, size: int) -> jax.Array:
+    """``[S, S]`` uint8: per cell the highest code of this frame's points."""
+    # One spare slot at index S*S takes every dropped pixel. Indexing the flat map with the
+    # 2-D [H, W] index array measured ~2x faster on CPU than a (row, col) scatter into [S, S].
+    frame = jnp.zeros((size * size + 1,), jnp.uint8).at[flat].max(codes, mode="drop")
+    return frame[: size * size].reshape(size, size)
+
+
+def _apply_frame(state: MapState, frame: jax.Array, config: MapConfig) -> MapState:
     delta = jnp.where(
         frame == CODE_OBSTACLE,
         jnp.float32(config.log_odds_hit),
@@ -170,19 +216,93 @@ def _fuse(
     return MapState(log_odds, state.explored | (frame > 0))
 
 
+def _fuse(
+    state: MapState, depth: jax.Array, pose: Pose2D, camera: Camera, config: MapConfig
+) -> MapState:
+    flat, codes = _pixel_cells(depth, pose, camera, config)
+    return _apply_frame(state, _frame_map(flat, codes, config.size), config)
+
+
 _fuse_jit = jax.jit(_fuse, static_argnames=("config",))
+
+
+def _camera_in_axes(camera: Camera) -> Camera:
+    return jax.tree.map(lambda leaf: 0 if jnp.ndim(leaf) else None, camera)
+
+
+def _fuse_batch(
+    states: MapState, depths: jax.Array, poses: Pose2D, camera: Camera, config: MapConfig
+) -> MapState:
+    return jax.vmap(_fuse, in_axes=(0, 0, 0, _camera_in_axes(camera), None))(
+        states, depths, poses, camera, config
+    )
+
+
+_fuse_batch_jit = jax.jit(_fuse_batch, static_argnames=("config",), donate_argnums=(0,))
 
 
 def _check_state(state: MapState, config: MapConfig, batch_ndim: int = 0) -> None:
     s = config.size
+    if not isinstance(state, MapState):
+        raise TypeError(f"state must be a MapState, got {type(state).__name__}")
     for name, leaf, dtype in (
         ("log_odds", state.log_odds, jnp.float32),
         ("explored", state.explored, jnp.bool_),
     ):
-        if tuple(leaf.shape[batch_ndim:]) != (s, s):
-            raise ValueError(f"MapState.{name} has shape {leaf.shape}, expected (..., {s}, {s})")
-        if leaf.dtype != dtype:
-            raise TypeError(f"MapState.{name} has dtype {leaf.dtype}, expected {dtype}")
+        shape = tuple(jnp.shape(leaf))
+        if len(shape) != batch_ndim + 2 or shape[batch_ndim:] != (s, s):
+            lead = "B, " * batch_ndim
+            raise ValueError(f"MapState.{name} has shape {shape}, expected ({lead}{s}, {s})")
+        if jnp.result_type(leaf) != dtype:
+            raise TypeError(
+                f"MapState.{name} has dtype {jnp.result_type(leaf)}, expected {jnp.dtype(dtype)}"
+            )
+
+
+def _check_depth(depth, camera: Camera, batch: tuple[int, ...]) -> jax.Array:
+    depth = jnp.asarray(depth)
+    expected = (*batch, camera.height, camera.width)
+    if depth.shape != expected:
+        names = "B, H, W" if batch else "H, W"
+        raise ValueError(f"depth has shape {depth.shape}, expected ({names}) = {expected}")
+    if not jnp.issubdtype(depth.dtype, jnp.floating):
+        raise TypeError(f"depth must be a floating array in metres, got dtype {depth.dtype}")
+    # One dtype inside the jit: a float64 or float16 input must not compile a second version.
+    return depth.astype(jnp.float32)
+
+
+def _check_pose(pose: Pose2D, batch: tuple[int, ...]) -> Pose2D:
+    if not isinstance(pose, Pose2D):
+        raise TypeError(f"pose must be a Pose2D, got {type(pose).__name__}")
+    leaves = []
+    for name, leaf in zip(Pose2D._fields, pose, strict=True):
+        leaf = jnp.asarray(leaf)
+        if leaf.shape != batch:
+            raise ValueError(f"Pose2D.{name} has shape {leaf.shape}, expected {batch}")
+        if not jnp.issubdtype(leaf.dtype, jnp.floating) and not jnp.issubdtype(
+            leaf.dtype, jnp.integer
+        ):
+            raise TypeError(f"Pose2D.{name} must be real, got dtype {leaf.dtype}")
+        # Strong float32 leaves: a Python float (weak type) would compile a second version.
+        leaves.append(leaf.astype(jnp.float32))
+    return Pose2D(*leaves)
+
+
+def _check_camera(camera: Camera, batch: tuple[int, ...]) -> Camera:
+    if not isinstance(camera, Camera):
+        raise TypeError(f"camera must be a Camera, got {type(camera).__name__}")
+    fields = {}
+    for name in ("vfov_deg", "height_m", "pitch_deg"):
+        leaf = jnp.asarray(getattr(camera, name))
+        if leaf.shape not in ((), batch):
+            raise ValueError(f"Camera.{name} has shape {leaf.shape}, expected () or {batch}")
+        fields[name] = leaf.astype(jnp.float32)
+    return dataclasses.replace(camera, **fields)
+
+
+def _check_config(config: MapConfig) -> None:
+    if not isinstance(config, MapConfig):
+        raise TypeError(f"config must be a MapConfig, got {type(config).__name__}")
 
 
 def fuse(
@@ -194,25 +314,51 @@ def fuse(
       state: the map so far (``[S, S]`` leaves).
       depth: ``[H, W]`` planar depth in metres; NaN / inf / <= 0 / beyond ``max_depth_m`` is
         ignored.
-      pose: the agent pose (scalar leaves).
+      pose: the agent pose (scalar leaves). A pose outside the map is allowed: only points that
+        land inside the map are fused (none, for a pose far outside: the state is unchanged).
       camera: the camera the depth came from.
       config: the map configuration (static).
 
     Returns:
       The updated MapState. Shapes and dtypes are checked here (also under vmap, where the
-      batch axis is already stripped) and a mismatch raises ValueError / TypeError.
+      batch axis is already stripped) and a mismatch raises ValueError / TypeError. Leaves are
+      cast to float32 before the jitted call, so Python floats and float64 arrays reuse the same
+      compiled function. For a batch, :func:`fuse_batch` is the fast path.
     """
-    if not isinstance(config, MapConfig):
-        raise TypeError(f"config must be a MapConfig, got {type(config).__name__}")
+    _check_config(config)
     _check_state(state, config)
-    depth = jnp.asarray(depth)
-    if depth.shape != (camera.height, camera.width):
-        raise ValueError(
-            f"depth has shape {depth.shape}, expected (H, W) = ({camera.height}, {camera.width})"
-        )
-    if not jnp.issubdtype(depth.dtype, jnp.floating):
-        raise TypeError(f"depth must be a floating array in metres, got dtype {depth.dtype}")
+    depth = _check_depth(depth, camera, ())
+    pose = _check_pose(pose, ())
+    camera = _check_camera(camera, ())
     return _fuse_jit(state, depth, pose, camera, config)
+
+
+def fuse_batch(
+    states: MapState, depths: jax.Array, poses: Pose2D, camera: Camera, config: MapConfig
+) -> MapState:
+    """Fuse one frame per episode into a batch of maps, in place.
+
+    Equal to ``jax.vmap(fuse)`` (and to a loop of :func:`fuse`), as one jitted call whose state
+    buffers are donated: ``states`` is consumed (its arrays are deleted) and the returned state
+    reuses their memory, so a B x 480 x 480 batch is updated without a copy.
+
+    Args:
+      states: ``MapState`` with ``[B, S, S]`` leaves. Donated: do not use it afterwards.
+      depths: ``[B, H, W]`` planar depth in metres.
+      poses: ``Pose2D`` with ``[B]`` leaves.
+      camera: one camera for the batch (scalar leaves) or per episode (``[B]`` leaves).
+      config: the map configuration (static).
+
+    Returns:
+      The updated ``[B, S, S]`` MapState.
+    """
+    _check_config(config)
+    _check_state(states, config, batch_ndim=1)
+    batch = (jnp.shape(states.log_odds)[0],)
+    depths = _check_depth(depths, camera, batch)
+    poses = _check_pose(poses, batch)
+    camera = _check_camera(camera, batch)
+    return _fuse_batch_jit(states, depths, poses, camera, config)
 
 
 def obstacle_probability(state: MapState) -> jax.Array:
