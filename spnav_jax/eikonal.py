@@ -186,11 +186,11 @@ def _box(mask_rows: jax.Array, mask_cols: jax.Array, h: int, w: int):
     )
 
 
-def _sweep_cells(trav: jax.Array, goal: jax.Array, max_sweeps: int):
-    """Fast sweeping in cell units: ``(dist[H, W], converged, sweeps)``."""
+def _sweep_cells(trav: jax.Array, goal: jax.Array, init: jax.Array, max_sweeps: int):
+    """Fast sweeping in cell units from ``init`` at the goal cells: (dist, converged, sweeps)."""
     h, w = trav.shape
     src = goal & trav
-    f0 = _skew(jnp.where(src, 0.0, jnp.inf).astype(jnp.float32), jnp.inf)
+    f0 = _skew(jnp.where(src, init, jnp.inf).astype(jnp.float32), jnp.inf)
     trav_a = _skew(trav, False)
     trav_b = _flip_layout(trav_a, h, w, False)
     box0 = _box(jnp.any(src, axis=1), jnp.any(src, axis=0), h, w)
@@ -241,7 +241,8 @@ def _default_iters(h: int, w: int, backend: str) -> int:
     return h + w if backend == "sweep" else h * w
 
 
-def _check_single(trav: jax.Array, goal: jax.Array) -> tuple[jax.Array, jax.Array]:
+def _check_single(trav, goal, source_values, cell_size):
+    """Validate one map's inputs; returns bool trav / goal and the initial values in cells."""
     trav = jnp.asarray(trav)
     goal = jnp.asarray(goal)
     if trav.ndim != 2 or trav.shape != goal.shape:
@@ -251,7 +252,12 @@ def _check_single(trav: jax.Array, goal: jax.Array) -> tuple[jax.Array, jax.Arra
         )
     if 0 in trav.shape:
         raise ValueError(f"map must have at least one cell, got shape {trav.shape}")
-    return trav.astype(jnp.bool_), goal.astype(jnp.bool_)
+    if source_values is None:
+        init = jnp.zeros(trav.shape, jnp.float32)
+    else:
+        init = jnp.broadcast_to(jnp.asarray(source_values, jnp.float32), trav.shape)
+        init = init / jnp.asarray(cell_size, jnp.float32)
+    return trav.astype(jnp.bool_), goal.astype(jnp.bool_), init
 
 
 def distance_sweep(
@@ -260,6 +266,7 @@ def distance_sweep(
     cell_size,
     max_iters: int | None = None,
     return_info: bool = False,
+    source_values: jax.Array | None = None,
 ):
     """Fast-sweeping distance for one map; pure and jittable (use inside your own jit).
 
@@ -269,12 +276,15 @@ def distance_sweep(
       cell_size: metres per cell (a Python float or a traced scalar).
       max_iters: cap on 4-direction iterations (static); None: ``H + W``.
       return_info: also return a :class:`DistanceInfo`.
+      source_values: optional ``[H, W]`` metres at the goal cells (default 0): the result is then
+        ``min over goal cells g of source_values[g] + geodesic(g, x)``, e.g. to snap a goal that
+        lies in an obstacle to the nearby free cells, each offset by its distance to the goal.
 
     Returns:
       ``dist[H, W]`` float32 metres (+inf unreachable), and the info when asked. Under
       ``jax.vmap`` the batch runs as a ``lax.map`` of this solver.
     """
-    trav, goal = _check_single(traversable, goal)
+    trav, goal, init = _check_single(traversable, goal, source_values, cell_size)
     h, w = trav.shape
     iters = _default_iters(h, w, "sweep") if max_iters is None else int(max_iters)
     if iters < 1:
@@ -282,26 +292,28 @@ def distance_sweep(
     max_sweeps = 4 * iters
 
     @jax.custom_batching.custom_vmap
-    def solve(t, g):
-        return _sweep_cells(t, g, max_sweeps)
+    def solve(t, g, v):
+        return _sweep_cells(t, g, v, max_sweeps)
 
     @solve.def_vmap
-    def _solve_vmap(axis_size, in_batched, t, g):
-        t = t if in_batched[0] else jnp.broadcast_to(t, (axis_size,) + t.shape)
-        g = g if in_batched[1] else jnp.broadcast_to(g, (axis_size,) + g.shape)
-        out = jax.lax.map(lambda x: solve(x[0], x[1]), (t, g))
+    def _solve_vmap(axis_size, in_batched, *args):
+        args = [
+            a if b else jnp.broadcast_to(a, (axis_size,) + a.shape)
+            for a, b in zip(args, in_batched, strict=True)
+        ]
+        out = jax.lax.map(lambda x: solve(*x), tuple(args))
         return out, (True, True, True)
 
-    cells, converged, sweeps = solve(trav, goal)
+    cells, converged, sweeps = solve(trav, goal, init)
     dist = cells * jnp.asarray(cell_size, jnp.float32)
     if return_info:
         return dist, DistanceInfo(converged, sweeps)
     return dist
 
 
-def _jacobi_cells(trav: jax.Array, goal: jax.Array, max_steps: int):
+def _jacobi_cells(trav: jax.Array, goal: jax.Array, init: jax.Array, max_steps: int):
     src = goal & trav
-    u0 = jnp.pad(jnp.where(src, 0.0, jnp.inf).astype(jnp.float32), 1, constant_values=jnp.inf)
+    u0 = jnp.pad(jnp.where(src, init, jnp.inf).astype(jnp.float32), 1, constant_values=jnp.inf)
     tp = jnp.pad(trav, 1, constant_values=False)
 
     def step(_, u):
@@ -329,18 +341,19 @@ def distance_jacobi(
     cell_size,
     max_iters: int | None = None,
     return_info: bool = False,
+    source_values: jax.Array | None = None,
 ):
     """Jacobi-iteration distance for one map; pure, jittable and vmappable.
 
     Same arguments and result as :func:`distance_sweep`; ``max_iters`` caps Jacobi steps
     (checked every 16), default ``H * W``.
     """
-    trav, goal = _check_single(traversable, goal)
+    trav, goal, init = _check_single(traversable, goal, source_values, cell_size)
     h, w = trav.shape
     iters = _default_iters(h, w, "jacobi") if max_iters is None else int(max_iters)
     if iters < 1:
         raise ValueError(f"max_iters must be >= 1, got {max_iters}")
-    cells, converged, steps = _jacobi_cells(trav, goal, iters)
+    cells, converged, steps = _jacobi_cells(trav, goal, init, iters)
     dist = cells * jnp.asarray(cell_size, jnp.float32)
     if return_info:
         return dist, DistanceInfo(converged, steps)

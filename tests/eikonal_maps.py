@@ -36,7 +36,7 @@ def indoor_map(
 
     def split(r0: int, r1: int, c0: int, c1: int, depth: int) -> None:
         h, w = r1 - r0, c1 - c0
-        if depth == 0 or max(h, w) < 2 * min_room:
+        if depth == 0 or max(h, w) <= 2 * min_room + 1:
             return
         if h >= w:
             r = int(rng.integers(r0 + min_room, r1 - min_room))
