@@ -359,6 +359,8 @@ def area_goals(
     counts: dict[str, int] = {}
     for o in view.seen:
         counts[o.object_type] = counts.get(o.object_type, 0) + 1
+    floor_idx = np.flatnonzero(view.free_floor)
+    floor_pts = view.floor_xz.reshape(-1, 2)[floor_idx]
     out = []
     for ref in view.seen:
         if ref.object_type not in AREA_REFERENCE_TYPES or counts[ref.object_type] != 1:
@@ -368,11 +370,6 @@ def area_goals(
             cells = rel.area_mask(ctx.points, ref, relation, view.pose, cfg.relation)
             if cells.sum() < cfg.min_area_cells:
                 continue
-            pix = view.free_floor & rel.area_mask(
-                view.floor_xz, ref, relation, view.pose, cfg.relation
-            )
-            if pix.sum() < cfg.min_area_pixels:
-                continue
             region = ctx.points[cells]
             centre = region.mean(axis=0)
             d = np.hypot(region[:, 0] - centre[0], region[:, 1] - centre[1])
@@ -381,6 +378,12 @@ def area_goals(
             goal = (float(centre[0]), float(centre[1]))
             if not _goal_visible(view, goal, camera, cfg):
                 continue
+            # Only free-floor pixels can belong to the area: test just those.
+            sel = rel.area_mask(floor_pts, ref, relation, view.pose, cfg.relation)
+            if sel.sum() < cfg.min_area_pixels:
+                continue
+            pix = np.zeros(view.free_floor.shape, bool)
+            pix.flat[floor_idx[sel]] = True
             found.append((relation, goal, pix))
         for relation, goal, pix in found:
             out.append(

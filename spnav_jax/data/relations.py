@@ -144,39 +144,38 @@ class Triplet(NamedTuple):
     reference: int
 
 
-def pixel_stats(instance: np.ndarray, num_ids: int) -> tuple[np.ndarray, ...]:
+def pixel_stats(
+    instance: np.ndarray, num_ids: int, bbox_min_count: int = 1
+) -> tuple[np.ndarray, ...]:
     """Per-id visible pixel statistics of an instance image, without a Python loop over pixels.
 
     Args:
       instance: ``[H, W]`` integer ids in ``[0, num_ids)``; other values are ignored.
       num_ids: the number of ids.
+      bbox_min_count: bounding boxes are computed for ids with at least this many pixels.
 
     Returns:
       ``counts[num_ids]`` int64, ``centroid[num_ids, 2]`` float64 (u, v; NaN where count is 0),
-      ``bbox[num_ids, 4]`` int64 (u_min, v_min, u_max, v_max; -1 where count is 0).
+      ``bbox[num_ids, 4]`` int64 (u_min, v_min, u_max, v_max; -1 where count is 0 or below
+      ``bbox_min_count``).
     """
     inst = np.asarray(instance)
     if inst.ndim != 2:
         raise ValueError(f"instance image must be [H, W], got shape {inst.shape}")
     h, w = inst.shape
-    ids = inst.astype(np.int64).ravel()
-    keep = (ids >= 0) & (ids < num_ids)
-    ids = ids[keep]
-    vv, uu = np.divmod(np.arange(h * w, dtype=np.int64)[keep], w)
-    counts = np.bincount(ids, minlength=num_ids)
+    ids = inst.astype(np.int64)
+    ids = np.where((ids >= 0) & (ids < num_ids), ids, num_ids).ravel()
+    counts = np.bincount(ids, minlength=num_ids + 1)[:num_ids]
+    vv, uu = np.indices((h, w), dtype=np.float64)
     with np.errstate(invalid="ignore", divide="ignore"):
-        cu = np.bincount(ids, weights=uu + 0.5, minlength=num_ids) / counts
-        cv = np.bincount(ids, weights=vv + 0.5, minlength=num_ids) / counts
-    big = np.iinfo(np.int64).max
-    bbox = np.stack(
-        [np.full(num_ids, big), np.full(num_ids, big), np.full(num_ids, -1), np.full(num_ids, -1)],
-        axis=1,
-    )
-    np.minimum.at(bbox[:, 0], ids, uu)
-    np.minimum.at(bbox[:, 1], ids, vv)
-    np.maximum.at(bbox[:, 2], ids, uu)
-    np.maximum.at(bbox[:, 3], ids, vv)
-    bbox[counts == 0] = -1
+        cu = np.bincount(ids, weights=uu.ravel() + 0.5, minlength=num_ids + 1)[:num_ids] / counts
+        cv = np.bincount(ids, weights=vv.ravel() + 0.5, minlength=num_ids + 1)[:num_ids] / counts
+    bbox = np.full((num_ids, 4), -1, np.int64)
+    for i in np.flatnonzero(counts >= max(bbox_min_count, 1)):
+        mask = inst == i
+        cols = np.flatnonzero(mask.any(axis=0))
+        rows = np.flatnonzero(mask.any(axis=1))
+        bbox[i] = (cols[0], rows[0], cols[-1], rows[-1])
     return counts, np.stack([cu, cv], axis=1), bbox
 
 
@@ -206,7 +205,7 @@ def seen_objects(
     ids = [int(o["instanceId"]) for o in objects]
     if min(ids) < 0:
         raise ValueError(f"instanceId must be >= 0, got {min(ids)}")
-    counts, cent, bbox = pixel_stats(instance, max(ids) + 1)
+    counts, cent, bbox = pixel_stats(instance, max(ids) + 1, cfg.min_pixels)
     out = []
     for o, iid in sorted(zip(objects, ids, strict=True), key=lambda t: t[1]):
         n = int(counts[iid])
