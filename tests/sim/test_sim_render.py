@@ -88,7 +88,8 @@ def house():
     return generate_scene(2, num_rooms=4)
 
 
-def test_matches_numpy_reference(house):
+@pytest.mark.parametrize("tile", [0, 12])
+def test_matches_numpy_reference(house, tile):
     cam = Camera.from_fov(40, 32, 90.0, 1.5, 30.0)
     rng = np.random.default_rng(1)
     from spnav_jax.sim import navgrid
@@ -97,7 +98,7 @@ def test_matches_numpy_reference(house):
     for _ in range(4):
         x, z = pts[rng.integers(len(pts))]
         pose = Pose2D.create(x, z, rng.uniform(-math.pi, math.pi))
-        obs = render(house.arrays, pose, cam)
+        obs = render(house.arrays, pose, cam, tile=tile, chunk=8)
         d_ref, i_ref = render_numpy(house.arrays, pose, cam)
         np.testing.assert_allclose(np.asarray(obs.depth), d_ref, rtol=2e-4, atol=2e-4)
         agree = np.mean(np.asarray(obs.instance) == i_ref)
@@ -119,10 +120,12 @@ def test_render_batch_equals_single(house):
         jnp.array([2.0, 3.0, 1.5, 4.0, 2.5]), jnp.array([2.0, 1.5, 3.0, 2.0, 1.0]), jnp.arange(5.0)
     )
     out = render_batch(house.arrays, poses, cam, group=2)
+    tiled = render_batch(house.arrays, poses, cam, group=3, tile=8, chunk=8)
     for i in range(5):
         one = render(house.arrays, jax.tree_util.tree_map(lambda x, i=i: x[i], poses), cam)
-        for a, b in zip(out, one, strict=True):
+        for a, b, c in zip(out, one, tiled, strict=True):
             np.testing.assert_array_equal(np.asarray(a[i]), np.asarray(b))
+            np.testing.assert_array_equal(np.asarray(c[i]), np.asarray(b))
     other = generate_scene(9).arrays
     batched = stack_arrays([house.arrays, other, house.arrays, other, other])
     out = render_batch(batched, poses, cam, group=4)
