@@ -1,0 +1,280 @@
+"""Map-to-Action planner: action rule, goal lifting, collisions, kinematic rollouts, batching."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from spnav_jax import mapping
+from spnav_jax import planner as pl
+from spnav_jax.camera import Camera, point_to_pixel
+from spnav_jax.geometry import Pose2D
+
+RES = 0.05
+SIZE = 96  # 4.8 m maps
+MAPCFG = mapping.MapConfig(size=SIZE, resolution=RES, origin=(0.0, 0.0))
+CFG = pl.PlannerConfig(map=MAPCFG)
+
+
+# ----------------------------------------------------------------------------- helpers
+def map_state_from_occupancy(occ: np.ndarray) -> mapping.MapState:
+    """A fully explored MapState whose obstacles are exactly ``occ`` (no sensing involved)."""
+    log_odds = np.where(occ, 3.0, -2.0).astype(np.float32)
+    return mapping.MapState(jnp.asarray(log_odds), jnp.ones(occ.shape, jnp.bool_))
+
+
+def cell_centre(r, c):
+    return (c + 0.5) * RES, (r + 0.5) * RES
+
+
+class KinematicSim:
+    """Discrete actions on a known occupancy; a MoveAhead whose swept disk hits an obstacle of
+    ``blocked`` (the true world, which may hold obstacles the map does not) does not move."""
+
+    def __init__(self, blocked: np.ndarray, radius: float = 0.15):
+        self.blocked = blocked
+        self.radius = radius
+        rr, cc = np.nonzero(blocked)
+        self.obs = np.stack([(cc + 0.5) * RES, (rr + 0.5) * RES], axis=1)
+
+    def free(self, x, z) -> bool:
+        if not (0 <= x < SIZE * RES and 0 <= z < SIZE * RES):
+            return False
+        if len(self.obs) == 0:
+            return True
+        # Distance to obstacle cells as squares of side RES.
+        dx = np.maximum(np.abs(self.obs[:, 0] - x) - RES / 2, 0)
+        dz = np.maximum(np.abs(self.obs[:, 1] - z) - RES / 2, 0)
+        return bool(np.min(dx * dx + dz * dz) > self.radius**2)
+
+    def step(self, pose, action):
+        x, z, th = pose
+        if action == pl.ROTATE_LEFT:
+            return (x, z, th + math.radians(30))
+        if action == pl.ROTATE_RIGHT:
+            return (x, z, th - math.radians(30))
+        if action == pl.MOVE_AHEAD:
+            nx, nz = x + 0.25 * math.cos(th), z + 0.25 * math.sin(th)
+            for t in np.linspace(0.2, 1.0, 5):
+                if not self.free(x + t * (nx - x), z + t * (nz - z)):
+                    return pose
+            return (nx, nz, th)
+        return pose
+
+
+def rollout(occ_map, occ_true, start, goal_xz, max_steps=200, config=CFG):
+    sim = KinematicSim(occ_true)
+    ms = map_state_from_occupancy(occ_map)
+    state = pl.init_planner(config)
+    goal = pl.GoalPoint(
+        jnp.float32(goal_xz[0]), jnp.float32(goal_xz[1]), jnp.bool_(True), jnp.int32(pl.GOAL_OK)
+    )
+    pose = start
+    actions, infos = [], []
+    for _ in range(max_steps):
+        a, state, info = pl.plan_step_jit(state, ms, Pose2D.create(*pose), goal, config)
+        a = int(a)
+        actions.append(a)
+        infos.append(info)
+        if a == pl.DONE:
+            break
+        pose = sim.step(pose, a)
+    return pose, actions, infos, state
+
+
+def walls(*rects) -> np.ndarray:
+    occ = np.zeros((SIZE, SIZE), bool)
+    occ[:2], occ[-2:], occ[:, :2], occ[:, -2:] = True, True, True, True
+    for r0, r1, c0, c1 in rects:
+        occ[r0:r1, c0:c1] = True
+    return occ
+
+
+def assert_reached(pose, actions, infos, goal_xz):
+    assert actions[-1] == pl.DONE, f"no Done within {len(actions)} steps"
+    assert int(infos[-1].status) == pl.STATUS_REACHED
+    d = math.hypot(pose[0] - goal_xz[0], pose[1] - goal_xz[1])
+    assert d <= CFG.stop_radius_m + 1e-6 < 1.0
+
+
+# ----------------------------------------------------------------------------- action rule
+@pytest.mark.parametrize(
+    "rel_deg, prev, expected",
+    [
+        (0.0, -1, pl.MOVE_AHEAD),
+        (14.0, -1, pl.MOVE_AHEAD),
+        (-14.0, -1, pl.MOVE_AHEAD),
+        (16.0, -1, pl.ROTATE_LEFT),  # positive = waypoint to the left (theta CCW)
+        (-16.0, -1, pl.ROTATE_RIGHT),
+        (179.0, -1, pl.ROTATE_LEFT),  # the shorter way
+        (181.0, -1, pl.ROTATE_RIGHT),  # wraps to -179: the shorter way is right
+        (-270.0, -1, pl.ROTATE_LEFT),  # wraps to +90
+        (-20.0, pl.ROTATE_LEFT, pl.MOVE_AHEAD),  # hysteresis: no immediate reversal
+        (20.0, pl.ROTATE_RIGHT, pl.MOVE_AHEAD),
+        (-40.0, pl.ROTATE_LEFT, pl.ROTATE_RIGHT),  # beyond one turn step: turn back
+        (-20.0, pl.ROTATE_RIGHT, pl.ROTATE_RIGHT),
+    ],
+)
+def test_action_rule_table(rel_deg, prev, expected):
+    a = pl.action_rule(jnp.float32(math.radians(rel_deg)), jnp.int32(prev), CFG)
+    assert int(a) == expected
+
+
+def test_config_validation_and_hashable():
+    assert hash(CFG) == hash(pl.PlannerConfig(map=MAPCFG))
+    with pytest.raises(ValueError, match="downsample"):
+        pl.PlannerConfig(map=MAPCFG, downsample=5)
+    with pytest.raises(ValueError, match="stop_radius_m"):
+        pl.PlannerConfig(map=MAPCFG, stop_radius_m=0.0)
+
+
+# ----------------------------------------------------------------------------- goal lifting
+def test_goal_from_pixel_roundtrip_and_window():
+    cam = Camera.from_fov(64, 48, 90.0, 1.5, pitch_deg=30.0)
+    pose = Pose2D.create(1.0, 2.0, 0.7)
+    world = np.array([2.0, 0.5, 0.3])  # an agent-frame point (forward, left, up)
+    uv, depth_val = point_to_pixel(jnp.asarray(world), cam)
+    u, v = float(uv[0]), float(uv[1])
+    depth = np.full((48, 64), float(depth_val), np.float32)
+    g = pl.goal_from_pixel(u, v, jnp.asarray(depth), cam, pose, MAPCFG)
+    # Constant planar depth: the pixel itself lifts back onto the point's ray at that depth.
+    c, s = math.cos(0.7), math.sin(0.7)
+    ex, ez = 1.0 + c * world[0] - s * world[1], 2.0 + s * world[0] + c * world[1]
+    assert bool(g.valid) and int(g.status) == pl.GOAL_OK
+    assert abs(float(g.x) - ex) < 0.05 and abs(float(g.z) - ez) < 0.05
+    # Invalid depth at the pixel: the nearest valid one in the window is used.
+    hole = depth.copy()
+    hole[int(v) - 1 : int(v) + 2, int(u) - 1 : int(u) + 2] = np.nan
+    g2 = pl.goal_from_pixel(u, v, jnp.asarray(hole), cam, pose, MAPCFG)
+    assert bool(g2.valid) and int(g2.status) == pl.GOAL_NEAREST_DEPTH
+    assert abs(float(g2.x) - ex) < 0.3 and abs(float(g2.z) - ez) < 0.3
+    # Nothing valid near: a status, not a point.
+    g3 = pl.goal_from_pixel(u, v, jnp.zeros_like(jnp.asarray(depth)), cam, pose, MAPCFG)
+    assert not bool(g3.valid) and int(g3.status) == pl.GOAL_NO_DEPTH
+    g4 = pl.goal_from_pixel(-3.0, v, jnp.asarray(depth), cam, pose, MAPCFG)
+    assert not bool(g4.valid) and int(g4.status) == pl.GOAL_OUTSIDE_IMAGE
+
+
+# ----------------------------------------------------------------------------- rollouts
+def test_rollout_corridor_with_turn():
+    # An L-shaped corridor: go up the left side, then right along the top.
+    occ = walls((20, SIZE, 24, SIZE))
+    start, goal = (0.6, 4.2, math.radians(-90)), (4.0, 0.5)
+    pose, actions, infos, _ = rollout(occ, occ, start, goal)
+    assert_reached(pose, actions, infos, goal)
+
+
+def test_rollout_doorway():
+    occ = walls((46, 50, 0, 40), (46, 50, 56, SIZE))  # a wall with a 0.8 m door
+    start, goal = (0.5, 4.2, 0.0), (4.2, 0.5)
+    pose, actions, infos, _ = rollout(occ, occ, start, goal)
+    assert_reached(pose, actions, infos, goal)
+    # It crossed the wall through the door: never an over-turn of more than 180 degrees.
+    turns = [a for a in actions if a in (pl.ROTATE_LEFT, pl.ROTATE_RIGHT)]
+    runs = [len(list(g)) for _, g in __import__("itertools").groupby(turns)]
+    assert max(runs) * 30 <= 180
+
+
+def test_rollout_u_shaped_obstacle():
+    # A U open away from the agent: the straight line leads into the pocket.
+    occ = walls((30, 34, 28, 68), (30, 66, 28, 32), (30, 66, 64, 68))
+    start, goal = (2.4, 0.6, math.radians(90)), (2.4, 4.2)
+    pose, actions, infos, _ = rollout(occ, occ, start, goal)
+    assert_reached(pose, actions, infos, goal)
+
+
+def test_blocked_move_ahead_routes_around_unmapped_obstacle():
+    empty = walls()
+    # The true world holds a box straight between start and goal that the map does not show.
+    truth = walls((36, 60, 40, 56))
+    start, goal = (2.4, 0.8, math.radians(90)), (2.4, 4.0)
+    pose, actions, infos, state = rollout(empty, truth, start, goal, max_steps=300)
+    assert any(bool(i.collided) for i in infos), "the planner never noticed the block"
+    assert bool(jnp.any(state.collision))
+    assert_reached(pose, actions, infos, goal)
+
+
+def test_goal_inside_obstacle_is_snapped():
+    occ = walls((40, 56, 40, 56))  # a 0.8 m table; the goal is its centre
+    start, goal = (0.6, 0.6, 0.0), (2.4, 2.4)
+    pose, actions, infos, _ = rollout(occ, occ, start, goal)
+    assert actions[-1] == pl.DONE
+    assert int(infos[-1].status) in (pl.STATUS_REACHED, pl.STATUS_REACHED_NEAREST)
+    assert math.hypot(pose[0] - goal[0], pose[1] - goal[1]) < 1.0
+
+
+def test_unreachable_and_invalid_goal_statuses():
+    occ = walls((40, 44, 0, SIZE))  # a wall across the whole map
+    ms = map_state_from_occupancy(occ)
+    st = pl.init_planner(CFG)
+    pose = Pose2D.create(2.4, 0.5, 0.0)
+    goal = pl.GoalPoint(jnp.float32(2.4), jnp.float32(4.2), jnp.bool_(True), jnp.int32(0))
+    a, _, info = pl.plan_step_jit(st, ms, pose, goal, CFG)
+    assert int(a) == pl.DONE and int(info.status) == pl.STATUS_UNREACHABLE
+    bad = goal._replace(valid=jnp.bool_(False), status=jnp.int32(pl.GOAL_NO_DEPTH))
+    a, _, info = pl.plan_step_jit(st, ms, pose, bad, CFG)
+    assert int(a) == pl.DONE and int(info.status) == pl.STATUS_INVALID_GOAL
+
+
+def test_agent_inside_dilated_obstacle_is_not_trapped():
+    occ = walls()
+    occ[40:42, 40:56] = True
+    ms = map_state_from_occupancy(occ)
+    # The agent stands 0.1 m from the obstacle, i.e. inside its dilation by 0.18 m.
+    pose = Pose2D.create(2.4, 1.95, math.radians(-90))
+    goal = pl.GoalPoint(jnp.float32(2.4), jnp.float32(0.5), jnp.bool_(True), jnp.int32(0))
+    a, _, info = pl.plan_step_jit(pl.init_planner(CFG), ms, pose, goal, CFG)
+    assert int(info.status) == pl.STATUS_MOVING and int(a) == pl.MOVE_AHEAD
+
+
+def test_downsampled_planning_reaches_goal():
+    cfg = pl.PlannerConfig(map=MAPCFG, downsample=2)
+    occ = walls((46, 50, 0, 40), (46, 50, 56, SIZE))
+    start, goal = (0.5, 4.2, 0.0), (4.2, 0.5)
+    pose, actions, infos, _ = rollout(occ, occ, start, goal, config=cfg)
+    assert_reached(pose, actions, infos, goal)
+
+
+# ----------------------------------------------------------------------------- batching
+def _batch_inputs(b: int):
+    rng = np.random.default_rng(0)
+    occs = [walls((int(r), int(r) + 4, 0, 40 + int(c))) for r, c in rng.integers(20, 60, (b, 2))]
+    ms = mapping.MapState(
+        jnp.stack([map_state_from_occupancy(o).log_odds for o in occs]),
+        jnp.ones((b, SIZE, SIZE), jnp.bool_),
+    )
+    poses = Pose2D.create(rng.uniform(0.5, 4.3, b), rng.uniform(0.3, 0.9, b), rng.uniform(-3, 3, b))
+    goals = pl.GoalPoint(
+        jnp.asarray(rng.uniform(0.5, 4.3, b), jnp.float32),
+        jnp.asarray(rng.uniform(3.8, 4.4, b), jnp.float32),
+        jnp.ones(b, jnp.bool_),
+        jnp.zeros(b, jnp.int32),
+    )
+    states = jax.tree.map(lambda x: jnp.stack([x] * b), pl.init_planner(CFG))
+    return states, ms, poses, goals
+
+
+def test_batched_equals_looped_and_no_recompilation():
+    b = 4
+    states, ms, poses, goals = _batch_inputs(b)
+    acts, new_states, infos = pl.plan_batch(states, ms, poses, goals, CFG)
+    vm = jax.jit(jax.vmap(lambda s, m, p, g: pl.plan_step(s, m, p, g, CFG)))(
+        states, ms, poses, goals
+    )
+    for i in range(b):
+        one = lambda t, i=i: jax.tree.map(lambda x: x[i], t)  # noqa: E731
+        a, s, info = pl.plan_step_jit(one(states), one(ms), one(poses), one(goals), CFG)
+        assert int(a) == int(acts[i]) == int(vm[0][i])
+        np.testing.assert_allclose(float(info.geodesic_m), float(infos.geodesic_m[i]), rtol=1e-6)
+        np.testing.assert_array_equal(np.asarray(s.collision), np.asarray(new_states.collision[i]))
+    n_batch, n_step = pl.plan_batch._cache_size(), pl.plan_step_jit._cache_size()
+    # Another step with new values (same shapes) compiles nothing new.
+    poses2 = poses._replace(theta=poses.theta + 0.3)
+    pl.plan_batch(new_states, ms, poses2, goals, CFG)
+    pl.plan_step_jit(one(new_states), one(ms), one(poses2), one(goals), CFG)
+    assert pl.plan_batch._cache_size() == n_batch
+    assert pl.plan_step_jit._cache_size() == n_step
