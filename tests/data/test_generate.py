@@ -136,17 +136,19 @@ def test_kill_then_resume_equals_uninterrupted(reference, tmp_path):
         "a = p.parse_args(sys.argv[1:]); sys.exit(a.func(a))\n"
     )
     argv = ["dataset", "generate", "--out", str(part), "--split", "val", "--scenes", "3"]
-    argv += ["--episodes", "6", "--qa", "9", "--seed", "5", "--quiet"]
+    argv += ["--episodes", "6", "--qa", "9", "--seed", "5", "--workers", "2", "--quiet"]
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
-    proc = subprocess.Popen([sys.executable, "-c", code, *argv], env=env)
+    # Its own session, so the kill takes the spawned workers with it.
+    proc = subprocess.Popen([sys.executable, "-c", code, *argv], env=env, start_new_session=True)
     deadline = time.time() + 120
     while time.time() < deadline and proc.poll() is None:
         if list((part / "done").glob("*.json")) if (part / "done").is_dir() else []:
             break
         time.sleep(0.05)
     if proc.poll() is None:
-        proc.send_signal(signal.SIGKILL)
+        os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
+    time.sleep(0.2)  # let the killed workers go
     # Whatever the kill left, make the damage certain: drop the last shard's marker and
     # parquet, truncate one of its images, and leave a stale temporary file behind.
     last = io.shard_name(CFG.scene_seeds()[-1])
@@ -158,5 +160,5 @@ def test_kill_then_resume_equals_uninterrupted(reference, tmp_path):
     (part / "qa" / f".{last}.parquet.tmp999").write_bytes(b"partial")
     (part / "qa.jsonl").unlink(missing_ok=True)
     assert _files(part) != _files(out)
-    G.generate(CFG, part, workers=2)  # resume, in parallel (spawned workers)
+    G.generate(CFG, part, workers=1)  # resume what the parallel run left
     assert _files(part) == _files(out)
