@@ -11,7 +11,7 @@ drives to that goal point differs (the paper's Table 4 compares them on the same
 - ``direct-and-avoid``: turn towards the goal point, go straight; after a blocked MoveAhead turn
   away (``avoid_turns`` rotations, to the goal's side at the first block and the same side
   after) and go ``avoid_moves`` steps straight before heading for the goal again; Done within
-  ``stop_radius_m``. No map.
+  ``stop_radius_m``, or within ``stop_blocked_m`` when blocked. No map.
 - ``random``: uniform over MoveAhead / RotateLeft / RotateRight, Done with probability
   ``random_done_p`` per step (so it walks about ``1 / random_done_p`` steps); ignores the goal.
 
@@ -60,6 +60,8 @@ class AgentSpec:
       navigator: one of :data:`NAVIGATORS`.
       use_reasoner: False = "w/o reasoning" (the raw instruction to the pointer).
       stop_radius_m: Direct-and-Avoid's Done radius around the goal point.
+      stop_blocked_m: Direct-and-Avoid also calls Done when a move is blocked this close to the
+        goal point (a goal on or in furniture or a wall cannot be reached closer).
       turn_tolerance_deg: Direct-and-Avoid's eq. 8 tolerance.
       avoid_turns, avoid_moves: Direct-and-Avoid's escape manoeuvre after a blocked move.
       random_done_p: Random's per-step Done probability.
@@ -69,6 +71,7 @@ class AgentSpec:
     navigator: str = "map-to-action"
     use_reasoner: bool = True
     stop_radius_m: float = 0.6
+    stop_blocked_m: float = 0.9
     turn_tolerance_deg: float = 15.0
     avoid_turns: int = 3
     avoid_moves: int = 2
@@ -165,7 +168,8 @@ def direct_and_avoid_step(
     escaping = avoid > 0
     escape_act = jnp.where(avoid > spec.avoid_moves, jnp.maximum(turn, ROTATE_LEFT), MOVE_AHEAD)
     act = jnp.where(escaping, escape_act, head)
-    act = jnp.where((dist < spec.stop_radius_m) | ~state.goal_ok, DONE, act).astype(jnp.int32)
+    stop = (dist < spec.stop_radius_m) | (blocked & (dist < spec.stop_blocked_m)) | ~state.goal_ok
+    act = jnp.where(stop, DONE, act).astype(jnp.int32)
     new = state._replace(
         avoid=jnp.maximum(avoid - 1, 0).astype(jnp.int32), turn=turn.astype(jnp.int32)
     )
