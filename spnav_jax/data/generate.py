@@ -12,7 +12,8 @@ and goals (:mod:`spnav_jax.data.episodes`), keep an episode when its geodesic st
 distance is in range and the expert (:mod:`spnav_jax.data.expert`) reaches it in 10-30 steps,
 then replay every kept trajectory in the simulator (``env.step_batch``) and drop the ones it does
 not confirm. Views also yield NaviPoint QA pairs (up to ``qa_per_image`` per view, alternating
-object / area). SpON episodes prefer goals with a same-type distractor in view.
+object / area); a view starts at most one episode. SpON episodes prefer goals with a same-type
+distractor in view.
 
 Files (layout in :mod:`spnav_jax.data.io`) are written atomically; a shard's
 ``done/scene-<seed>.json`` marker is written last. Resuming (running the same request on the
@@ -175,7 +176,7 @@ def _png(rgb: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
-def _instruction(goal, rng: np.random.Generator) -> ins.Instruction:
+def _instruction(goal, rng: np.random.Generator, paraphrase=None) -> ins.Instruction:
     if goal.kind == "object":
         return ins.object_instruction(
             goal.target_type,
@@ -184,8 +185,11 @@ def _instruction(goal, rng: np.random.Generator) -> ins.Instruction:
             goal.target_instance,
             goal.reference_instance,
             rng,
+            paraphrase,
         )
-    return ins.area_instruction(goal.relation, goal.reference_type, goal.reference_instance, rng)
+    return ins.area_instruction(
+        goal.relation, goal.reference_type, goal.reference_instance, rng, paraphrase
+    )
 
 
 def _pick(goals: list, rng: np.random.Generator, prefer_distractor: bool):
@@ -197,10 +201,16 @@ def _pick(goals: list, rng: np.random.Generator, prefer_distractor: bool):
     return goals[int(rng.integers(len(goals)))]
 
 
-def generate_shard(spec: ShardSpec, cfg: GenerationConfig, out_dir: str | Path) -> dict:
+def generate_shard(
+    spec: ShardSpec,
+    cfg: GenerationConfig,
+    out_dir: str | Path,
+    paraphrase: ins.Paraphraser | None = None,
+) -> dict:
     """Generate one scene's shard into ``out_dir`` and return its summary (also its marker).
 
-    Skips the work when the shard's marker exists.
+    Skips the work when the shard's marker exists. ``paraphrase`` (off by default) rewrites
+    episode instructions (see :mod:`spnav_jax.data.instructions`); QA goal phrases are kept.
     """
     import jax
 
@@ -262,10 +272,15 @@ def generate_shard(spec: ShardSpec, cfg: GenerationConfig, out_dir: str | Path) 
                 "area": area_goals(ctx, view, cam, cfg.sampler),
             }
             used = False
-            for kind in ("object", "area"):
-                have = len(kept[kind]) + sum(p[0] == kind for p in pending)
-                if have >= quota[kind]:
-                    continue
+            # One episode per view (start poses stay diverse): the kind furthest behind first.
+            have = {k: len(kept[k]) + sum(p[0] == k for p in pending) for k in quota}
+            order = sorted(
+                (k for k in ("object", "area") if have[k] < quota[k]),
+                key=lambda k: have[k] / quota[k],
+            )
+            for kind in order:
+                if used:
+                    break
                 cands = list(goals[kind])
                 while cands:
                     goal = _pick(cands, rng, prefer_distractor=kind == "object")
@@ -278,7 +293,8 @@ def generate_shard(spec: ShardSpec, cfg: GenerationConfig, out_dir: str | Path) 
                     )
                     if acts is None:
                         continue
-                    pending.append((kind, vid, goal, pose, acts, geo, _instruction(goal, rng)))
+                    instr = _instruction(goal, rng, paraphrase)
+                    pending.append((kind, vid, goal, pose, acts, geo, instr))
                     used = True
                     break
             n_q = min(cfg.qa_per_image, spec.n_qa - len(qa_rows))
@@ -398,7 +414,7 @@ def generate_shard(spec: ShardSpec, cfg: GenerationConfig, out_dir: str | Path) 
     return summary
 
 
-def _run_shard(args: tuple[ShardSpec, GenerationConfig, str]) -> dict:
+def _run_shard(args: tuple) -> dict:
     return generate_shard(*args)
 
 
@@ -416,6 +432,7 @@ def generate(
     out_dir: str | Path,
     workers: int = 1,
     progress: Callable[[dict], None] | None = None,
+    paraphrase: ins.Paraphraser | None = None,
 ) -> dict:
     """Generate (or resume) a dataset into ``out_dir``; returns the summary.
 
@@ -424,6 +441,9 @@ def generate(
       out_dir: the dataset directory; an existing one must hold the same request (resume).
       workers: processes (``spawn`` context, ``JAX_PLATFORMS=cpu`` in each); 1 runs in-process.
       progress: called with each shard's summary as it finishes (done shards included).
+      paraphrase: optional instruction rewriter (e.g. an LLM from spnav_vlm, composed by the
+        CLI); off by default. It must be picklable when ``workers > 1``, and deterministic for
+        same-seed runs and resumes to stay byte-identical.
 
     Raises:
       io.DatasetError: ``out_dir`` holds a different request.
@@ -446,7 +466,7 @@ def generate(
         io.write_manifest(out, manifest)
     _clean_temporaries(out)
     specs = shard_specs(cfg)
-    args = [(s, cfg, str(out)) for s in specs]
+    args = [(s, cfg, str(out), paraphrase) for s in specs]
     summaries: dict[int, dict] = {}
     if workers == 1:
         for a in args:
