@@ -1,0 +1,196 @@
+"""Eikonal distance fields against scikit-fmm order=1 (ObjectNav convention) and edge cases."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from spnav_jax import eikonal
+from tests.eikonal_maps import indoor_map, maze_map, skfmm_distance
+
+H = 0.05
+
+
+def check_against_skfmm(trav, goal, dist, tol):
+    ref = skfmm_distance(trav, goal, H)
+    fin = np.isfinite(ref)
+    d = np.asarray(dist)
+    assert d.dtype == np.float32
+    np.testing.assert_array_equal(np.isfinite(d), fin, err_msg="reachable sets differ")
+    if fin.any():
+        err = np.abs(d[fin] - ref[fin]).max()
+        assert err <= tol, f"max abs error {err:.3e} m > {tol}"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 7])
+def test_full_size_rooms_match_skfmm(seed):
+    trav, goal = indoor_map(480, seed)
+    d, info = eikonal.distance(trav, goal, H, backend="sweep", return_info=True)
+    assert bool(info.converged)
+    check_against_skfmm(trav, goal, d, 2e-4)
+
+
+@pytest.mark.parametrize("backend", ["sweep", "jacobi", "skfmm"])
+@pytest.mark.parametrize("seed", [1, 2])
+def test_rooms_128_match_skfmm(backend, seed):
+    trav, goal = indoor_map(128, seed)
+    check_against_skfmm(trav, goal, eikonal.distance(trav, goal, H, backend=backend), 5e-5)
+
+
+@pytest.mark.parametrize("backend", ["sweep", "jacobi"])
+@pytest.mark.parametrize("size, corridor", [(64, 2), (128, 4)])
+def test_mazes_match_skfmm(backend, size, corridor):
+    trav, goal = maze_map(size, seed=size, corridor=corridor)
+    d, info = eikonal.distance(trav, goal, H, backend=backend, return_info=True)
+    assert bool(info.converged)
+    # Maze paths run to ~60 m: float32 round-off grows with the path (relative ~1e-6).
+    check_against_skfmm(trav, goal, d, 2e-4)
+
+
+@pytest.mark.parametrize("backend", ["sweep", "jacobi"])
+def test_empty_map_single_cell_goal(backend):
+    trav = np.ones((96, 80), bool)  # not square on purpose
+    goal = np.zeros_like(trav)
+    goal[30, 61] = True
+    d = eikonal.distance(trav, goal, H, backend=backend)
+    check_against_skfmm(trav, goal, d, 2e-5)
+    # Along the goal's row and column the first-order scheme is exact: |offset| * h.
+    np.testing.assert_allclose(np.asarray(d)[30, :], np.abs(np.arange(80) - 61) * H, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(d)[:, 61], np.abs(np.arange(96) - 30) * H, atol=1e-5)
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    shape=st.sampled_from([(48, 48), (23, 41)]),  # few shapes: each one compiles the solver
+    density=st.floats(0.0, 0.45),
+)
+def test_random_maps_match_skfmm(seed, shape, density):
+    h, w = shape
+    rng = np.random.default_rng(seed)
+    trav = rng.random((h, w)) >= density
+    goal = np.zeros((h, w), bool)
+    goal[rng.integers(h), rng.integers(w)] = True
+    d = eikonal.distance(trav, goal, H, backend="sweep")
+    if not (trav & goal).any():
+        assert np.isinf(np.asarray(d)).all()
+    else:
+        check_against_skfmm(trav, goal, d, 2e-5)
+
+
+# ----------------------------------------------------------------------------- edge cases
+@pytest.mark.parametrize("backend", ["sweep", "jacobi", "skfmm"])
+def test_edge_cases(backend):
+    dist = lambda t, g: np.asarray(eikonal.distance(t, g, H, backend=backend))  # noqa: E731
+    # No traversable cell: everything +inf.
+    t = np.zeros((8, 9), bool)
+    g = np.zeros_like(t)
+    g[3, 3] = True
+    assert np.isinf(dist(t, g)).all()
+    # Goal not traversable (and no other goal): everything +inf, even free cells.
+    t = np.ones((8, 9), bool)
+    t[3, 3] = False
+    assert np.isinf(dist(t, g)).all()
+    # No goal at all.
+    assert np.isinf(dist(t, np.zeros_like(t))).all()
+    # Goal on the border / corner.
+    t = np.ones((10, 12), bool)
+    g = np.zeros_like(t)
+    g[0, 11] = True
+    d = dist(t, g)
+    check_against_skfmm(t, g, d, 1e-5)
+    assert d[0, 11] == 0 and d[0, 0] == pytest.approx(11 * H)
+    # Unreachable pocket: a walled-off square stays +inf though traversable.
+    t = np.ones((20, 20), bool)
+    t[5:12, 5] = t[5:12, 11] = t[5, 5:12] = t[11, 5:12] = False
+    g = np.zeros_like(t)
+    g[1, 1] = True
+    d = dist(t, g)
+    assert np.isinf(d[6:11, 6:11]).all() and np.isfinite(d[15, 15])
+    check_against_skfmm(t, g, d, 1e-5)
+    # One-cell maps.
+    assert dist(np.ones((1, 1), bool), np.ones((1, 1), bool)).tolist() == [[0.0]]
+    assert np.isinf(dist(np.ones((1, 1), bool), np.zeros((1, 1), bool))).all()
+    # A single row.
+    t = np.ones((1, 7), bool)
+    g = np.zeros_like(t)
+    g[0, 2] = True
+    np.testing.assert_allclose(dist(t, g)[0], np.abs(np.arange(7) - 2) * H, atol=1e-6)
+
+
+def test_info_and_iteration_cap():
+    trav, goal = maze_map(64, seed=3, corridor=2)
+    full, info = eikonal.distance(trav, goal, H, backend="sweep", return_info=True)
+    assert bool(info.converged) and int(info.iterations) > 4
+    capped, cinfo = eikonal.distance(trav, goal, H, backend="sweep", max_iters=1, return_info=True)
+    assert not bool(cinfo.converged) and int(cinfo.iterations) == 4
+    # The iteration only ever lowers values towards the fixed point: capped >= converged.
+    f = np.isfinite(np.asarray(full))
+    assert (np.asarray(capped)[f] >= np.asarray(full)[f] - 1e-6).all()
+    _, jinfo = eikonal.distance(trav, goal, H, backend="jacobi", max_iters=16, return_info=True)
+    assert not bool(jinfo.converged)
+    _, e = eikonal.distance(trav, goal, H, backend="sweep", return_info=True)
+    assert eikonal.default_backend() == "sweep"  # these tests run on the CPU
+
+
+def test_source_values_offset_the_field():
+    trav, goal = indoor_map(64, 3)
+    solve = jax.jit(lambda t, g, v: eikonal.distance_sweep(t, g, H, source_values=v))
+    base = np.asarray(solve(trav, goal, jnp.zeros(trav.shape)))
+    off = np.asarray(solve(trav, goal, jnp.full(trav.shape, 0.7)))
+    f = np.isfinite(base)
+    np.testing.assert_array_equal(np.isfinite(off), f)
+    np.testing.assert_allclose(off[f], base[f] + 0.7, atol=1e-5)
+
+
+# ----------------------------------------------------------------------------- batching
+def test_batched_threads_vmap_and_loop_agree():
+    pairs = [indoor_map(64, s) for s in range(6)]
+    trav = np.stack([p[0] for p in pairs]).reshape(2, 3, 64, 64)
+    goal = np.stack([p[1] for p in pairs]).reshape(2, 3, 64, 64)
+    batched, info = eikonal.distance(trav, goal, H, return_info=True)
+    assert batched.shape == (2, 3, 64, 64) and info.converged.shape == (2, 3)
+    one_thread = eikonal.distance(trav, goal, H, num_threads=1)
+    np.testing.assert_array_equal(np.asarray(batched), np.asarray(one_thread))
+    vm = jax.jit(jax.vmap(lambda t, g: eikonal.distance_sweep(t, g, H)))(
+        trav.reshape(6, 64, 64), goal.reshape(6, 64, 64)
+    )
+    for k in range(6):
+        single = eikonal.distance(trav.reshape(6, 64, 64)[k], goal.reshape(6, 64, 64)[k], H)
+        np.testing.assert_array_equal(np.asarray(single), np.asarray(batched).reshape(6, 64, 64)[k])
+        np.testing.assert_array_equal(np.asarray(single), np.asarray(vm[k]))
+    jac = jax.jit(jax.vmap(lambda t, g: eikonal.distance_jacobi(t, g, H)))(
+        trav.reshape(6, 64, 64), goal.reshape(6, 64, 64)
+    )
+    np.testing.assert_allclose(np.asarray(jac), np.asarray(vm), atol=1e-5)
+
+
+def test_no_recompilation_between_calls():
+    t1, g1 = indoor_map(64, 11)
+    t2, g2 = indoor_map(64, 12)
+    eikonal.distance(t1, g1, H)
+    n = eikonal._distance_sweep_jit._cache_size()
+    eikonal.distance(t2, g2, 0.1)  # other values, other cell size: same compiled solver
+    eikonal.distance(np.stack([t1, t2]), np.stack([g1, g2]), H)
+    assert eikonal._distance_sweep_jit._cache_size() == n
+
+
+def test_bad_inputs():
+    t = np.ones((4, 4), bool)
+    with pytest.raises(ValueError, match="backend"):
+        eikonal.distance(t, t, H, backend="fmm")
+    with pytest.raises(ValueError, match="same shape"):
+        eikonal.distance(t, t[:3], H)
+    with pytest.raises(ValueError, match="cell_size"):
+        eikonal.distance(t, t, 0.0)
+    with pytest.raises(TypeError, match="bool"):
+        eikonal.distance(t.astype(np.float32), t, H)
+    with pytest.raises(ValueError, match="at least one cell"):
+        eikonal.distance(np.ones((0, 4), bool), np.ones((0, 4), bool), H)
+    with pytest.raises(ValueError, match="max_iters"):
+        eikonal.distance(t, t, H, max_iters=0)
