@@ -1,0 +1,111 @@
+import dataclasses
+
+import numpy as np
+import pytest
+
+from spnav_jax.eval import agents, pointers, runner
+from spnav_jax.eval.protocols import GoalDescription, PointResult
+from spnav_jax.sim.scene import generate_scene
+
+
+def _gt_reasoner(episodes):
+    """Answers each instruction with its episode's ground-truth goal description."""
+    table = {e.instruction: e.goal_description() for e in episodes}
+    return lambda instruction, categories=None: table[instruction]
+
+
+def test_spnav_oracle_reaches_goals_and_metrics_are_consistent(tiny_episodes, small_run):
+    res = runner.run_episodes(
+        tiny_episodes,
+        agents.agent_spec("spnav"),
+        _gt_reasoner(tiny_episodes),
+        pointers.OraclePointer(),
+        small_run,
+    )
+    assert [r.metrics.episode_id for r in res] == [e.episode_id for e in tiny_episodes]
+    assert sum(r.metrics.success for r in res) >= 3
+    for r, e in zip(res, tiny_episodes, strict=True):
+        m = r.metrics
+        assert m.task == ("SpON" if e.kind == "object" else "SpAN")
+        assert len(r.positions) == m.steps + 1 == len(r.actions) + 1
+        np.testing.assert_allclose(r.positions[0], [e.start_x, e.start_z], atol=1e-5)
+        # Moves are 0.25 m or blocked (0); PL is their sum.
+        steps = np.hypot(*np.diff(r.positions, axis=0).T)
+        assert np.all((np.abs(steps) < 1e-4) | (np.abs(steps - 0.25) < 1e-4))
+        assert m.pl == pytest.approx(steps.sum())
+        assert m.called_done == (r.actions[-1] == agents.DONE)
+        assert m.shortest_path_m == pytest.approx(e.geodesic_distance)
+
+
+def test_deterministic_and_batch_independent(tiny_episodes, small_run):
+    spec = agents.agent_spec("random")
+    ptr = pointers.OraclePointer()
+    gt = _gt_reasoner(tiny_episodes)
+    a = runner.run_episodes(tiny_episodes, spec, gt, ptr, small_run)
+    b = runner.run_episodes(tiny_episodes, spec, gt, ptr, small_run)
+    assert [r.actions for r in a] == [r.actions for r in b]
+    # The same episodes in one padded batch of 4 (other lanes, another compaction path).
+    c = runner.run_episodes(
+        tiny_episodes, spec, gt, ptr, dataclasses.replace(small_run, batch_size=4)
+    )
+    assert [r.actions for r in a] == [r.actions for r in c]
+    for x, y in zip(a, c, strict=True):
+        np.testing.assert_allclose(x.positions, y.positions, atol=1e-5)
+
+
+def test_no_recompilation_across_batches(tiny_episodes, small_run):
+    spec = agents.agent_spec("direct-and-avoid")
+    ptr = pointers.OraclePointer()
+    gt = _gt_reasoner(tiny_episodes)
+    runner.run_episodes(tiny_episodes[:3], spec, gt, ptr, small_run)
+    before = runner._step._cache_size()
+    # Two more batches (the second padded) over other episodes: nothing new to compile.
+    runner.run_episodes(tiny_episodes[::-1] + tiny_episodes[:2], spec, gt, ptr, small_run)
+    assert runner._step._cache_size() == before
+
+
+def test_plain_pointer_and_failed_pointer(tiny_episodes, small_run):
+    calls = []
+
+    def centre(rgb, goal):  # a plain two-argument Pointer
+        calls.append((rgb.shape, goal.text))
+        return PointResult(np.array([[rgb.shape[1] / 2, rgb.shape[0] * 0.9]]))
+
+    spec = agents.agent_spec("no-reasoning")
+    eps = tiny_episodes[:2]
+    res = runner.run_episodes(eps, spec, None, centre, small_run)
+    assert [c[1] for c in calls] == [e.instruction for e in eps]  # w/o reasoning: raw text
+    assert all(c[0] == (96, 96, 3) for c in calls)
+    assert all(r.goal_xz is not None for r in res)
+
+    def nothing(rgb, goal):
+        return PointResult.failed("not_found")
+
+    res = runner.run_episodes(eps, spec, None, nothing, small_run)
+    for r in res:
+        assert r.actions == (agents.DONE,) and r.goal_xz is None and not r.metrics.success
+
+
+def test_reasoner_mistake_counts(tiny_episodes, small_run):
+    wrong = lambda instruction, categories=None: GoalDescription("object", "Toilet", None, None)  # noqa: E731
+    res = runner.run_episodes(
+        tiny_episodes[:2],
+        agents.agent_spec("spnav"),
+        wrong,
+        pointers.ParsedOraclePointer(),
+        small_run,
+    )
+    assert all(r.point.status == "not_found" for r in res)
+
+
+def test_scene_too_large_for_map(tiny_episodes, small_run):
+    small_map = dataclasses.replace(small_run, map_size=32)
+    with pytest.raises(ValueError, match="map"):
+        runner.run_episodes(
+            tiny_episodes[:1],
+            agents.agent_spec("random"),
+            _gt_reasoner(tiny_episodes),
+            pointers.OraclePointer(),
+            small_map,
+            scene_loader=generate_scene,
+        )
