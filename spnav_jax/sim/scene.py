@@ -719,8 +719,12 @@ def _rot(w: float, d: float, side: str) -> tuple[float, float]:
 _OPPOSITE = {"south": "north", "north": "south", "west": "east", "east": "west"}
 
 
-def _furnish(b: _Builder, room_type: str, inner: _Rect, room_id: str) -> list[dict]:
-    """Floor-standing furniture for one room; returns surfaces for small objects."""
+def _furnish(
+    b: _Builder, room_type: str, inner: _Rect, room_id: str, with_dining: bool = False
+) -> list[dict]:
+    """Floor-standing furniture for one room; returns the placed objects (surfaces among them).
+
+    ``with_dining`` adds a dining group to a LivingRoom (houses without a kitchen)."""
     rng = b.rng
     placed: list[dict] = []
 
@@ -778,12 +782,14 @@ def _furnish(b: _Builder, room_type: str, inner: _Rect, room_id: str) -> list[di
         add(_place_against_wall(b, "ShelvingUnit", inner, room_id)[0])
         add(_place_against_wall(b, "FloorLamp", inner, room_id, corner=True)[0])
         add(_place_against_wall(b, "HousePlant", inner, room_id, corner=True)[0])
+        if with_dining:
+            _dining_group(b, inner, room_id, add)
     elif room_type == "Kitchen":
+        _dining_group(b, inner, room_id, add)
         add(_place_against_wall(b, "CounterTop", inner, room_id)[0])
         if rng.random() < 0.6:
             add(_place_against_wall(b, "CounterTop", inner, room_id)[0])
         add(_place_against_wall(b, "Fridge", inner, room_id, corner=True)[0])
-        _dining_group(b, inner, room_id, add)
         add(_place_against_wall(b, "GarbageCan", inner, room_id, corner=True)[0])
         if rng.random() < 0.5:
             add(_place_against_wall(b, "HousePlant", inner, room_id, corner=True)[0])
@@ -979,7 +985,7 @@ def generate_scene(
             )
     surfaces = []
     for i, inner in enumerate(inners):
-        placed = _furnish(b, types[i], inner, room_ids[i])
+        placed = _furnish(b, types[i], inner, room_ids[i], "Kitchen" not in types)
         surfaces.append([o for o in placed if o["objectType"] in _SURFACE_TYPES])
     for i in range(n):
         _small_objects(b, surfaces[i], types[i], room_ids[i])
