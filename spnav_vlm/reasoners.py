@@ -17,7 +17,6 @@ Conventions of the goal descriptions they produce:
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 import os
@@ -71,34 +70,32 @@ class RuleReasoner:
         norm = rp.normalise_instruction(instruction)
         if not norm:
             return GoalDescription.no_goal(instruction)
-        best: tuple[tuple, GoalDescription] | None = None
-        clauses = rp.split_clauses(norm)
+        goals: list[GoalDescription] = []
         previous: GoalDescription | None = None
-        for index, clause in enumerate(clauses):
-            goal = self._parse_clause(clause, categories)
+        clauses = rp.split_clauses(norm)
+        for clause in clauses:
+            goal = self._parse_clause(clause, categories, previous)
             if goal is None:
                 continue
-            if (  # "the remote, the one next to the lamp": the relation belongs to the remote
-                goal.kind == "object"
-                and goal.target is None
-                and previous is not None
-                and previous.kind == "object"
-                and previous.target is not None
-                and previous.relation is None
-            ):
-                goal = dataclasses.replace(
-                    goal,
-                    target=previous.target,
-                    text=previous.text + " " + re.sub(r"^(?:the )?ones? ", "", goal.text),
-                    confidence=previous.confidence,
-                )
-            previous = goal
-            rank = (goal.confidence >= 0.5, goal.confidence, index)
-            if best is None or rank > best[0]:
-                best = (rank, goal)
-        if best is None:
+            goals.append(goal)
+            if goal.target is not None or goal.reference is not None:
+                previous = goal
+        complete = [g for g in goals if g.target is not None or g.kind == "area"]
+        if not complete:
             return GoalDescription.no_goal(instruction)
-        return best[1]
+        # the most specific clause wins; among equals the later one (the final destination)
+        ranked = [
+            ((g.confidence >= 0.5, g.relation is not None, g.confidence, i), g)
+            for i, g in enumerate(complete)
+        ]
+        best = max(ranked, key=lambda x: x[0])[1]
+        if best.kind == "object" and best.relation is None and best.target is not None:
+            if any(rp.strip_intent(c).intent == "wait" for c in clauses):
+                # "get close to the apple and stay put": the free space near it
+                best = GoalDescription(
+                    "area", None, "near", best.target, best.text, best.confidence
+                )
+        return best
 
     def _ground(
         self, phrase: str, categories: list[str] | None, use_embeddings: bool = True
@@ -106,28 +103,49 @@ class RuleReasoner:
         phrase = re.sub(r"\b(?:one|ones)\b", " ", phrase)
         return self.grounder(phrase, categories, use_embeddings=use_embeddings)
 
-    def _parse_clause(self, clause: str, categories: list[str] | None) -> GoalDescription | None:
+    def _split(self, rest: str) -> tuple[str, rp.RelationMatch | None, str | None, str, bool]:
+        """rest -> (target phrase, primary relation, reference phrase, goal text, approached).
+
+        ``approached``: a leading relation was read as "go up to" ("stand by the chair in front
+        of the tv", "stand by the farther chair"): the goal is the object after it.
+        """
+        rels = rp.find_relations(rest)
+        approached = False
+        if rels and rels[0].start == 0:
+            fronted = rp.fronted_target(rest, rels[0])
+            if fronted is not None:  # "beside the dresser there is a painting"
+                ref_phrase, target_phrase = fronted
+                return target_phrase, rels[0], ref_phrase, rest, False
+            after = rest[rels[0].end :].strip()
+            if rels[0].strength <= 5 and (
+                len(rels) > 1 or rp.self_relation(rp.trim_phrase(after))[0] is not None
+            ):
+                rest, rels, approached = after, rp.find_relations(after), True
+        primary = max(rels, key=lambda r: (r.strength, -r.start)) if rels else None
+        if primary is not None and primary.strength <= 1 and primary.start == 0:
+            primary = None  # a lone weak "in"/"at" at the start is no relation
+        if primary is None:
+            target_phrase = rp.trim_phrase(rest)
+            return target_phrase, None, None, target_phrase, approached
+        target_phrase = rest[: rels[0].start].strip()
+        nxt = [r for r in rels if r.start >= primary.end]
+        ref_end = nxt[0].start if nxt else len(rest)
+        ref_phrase = rp.trim_phrase(rest[primary.end : ref_end])
+        target_phrase = re.sub(r"\b(?:just|directly|somewhere|exactly)$", "", target_phrase)
+        text = rest[: primary.end] + " " + ref_phrase
+        return target_phrase.strip(), primary, ref_phrase, text, approached
+
+    def _parse_clause(
+        self, clause: str, categories: list[str] | None, previous: GoalDescription | None = None
+    ) -> GoalDescription | None:
         c = rp.strip_intent(clause)
         rest = c.rest
         if not rest:
             return None
-        rels = rp.find_relations(rest)
-        primary = None
-        if rels:
-            primary = max(rels, key=lambda r: (r.strength, -r.start))
-            if primary.strength <= 1 and rels[0].start == 0:
-                primary = None  # a lone weak "in"/"at" at the start is no relation
-        untrimmed = rest if primary is None else rest[: rels[0].start]
-        if primary is None:
-            target_phrase, ref_phrase = rp.trim_phrase(rest), None
-            text = target_phrase
-        else:
-            target_phrase = rest[: rels[0].start].strip()
-            nxt = [r for r in rels if r.start >= primary.end]
-            ref_end = nxt[0].start if nxt else len(rest)
-            ref_phrase = rp.trim_phrase(rest[primary.end : ref_end])
-            text = rest[: primary.end] + " " + ref_phrase
-            target_phrase = re.sub(r"\b(?:just|directly|somewhere|exactly)$", "", target_phrase)
+        untrimmed = rest
+        target_phrase, primary, ref_phrase, text, approached = self._split(rest)
+        if primary is not None:
+            untrimmed = target_phrase
         relation = primary.relation if primary is not None else None
         if primary is not None and primary.strength <= 1 and rp.is_room(ref_phrase or ""):
             relation, ref_phrase = None, None  # "the sofa in the living room"
@@ -135,69 +153,76 @@ class RuleReasoner:
         # an area phrase names an object only through a synonym ("tea area"), never by embedding
         target_g = (
             self._ground(target_phrase, categories, use_embeddings=area is None)
-            if target_phrase
+            if target_phrase and not rp.is_anaphor(target_phrase)
             else None
         )
         if area is not None and target_g is not None and target_g.ok:
-            # "tea area" is a CoffeeTable: an object synonym that covers the area word wins
             spans = self.grounder.synonym_spans(target_phrase.split())
             covered = any(area.split()[-1] in target_phrase.split()[i:j] for i, j, _ in spans)
-            if covered:
+            if covered:  # "tea area" is a CoffeeTable
                 area = None
+            else:
+                target_g = None
         if area is not None and rp.is_room(target_phrase) and primary is None:
             return None  # "the living room": a room, not a goal we can point at
         self_rel = None
         if area is None:
             self_rel, _ = rp.self_relation(untrimmed)  # "the mug that is farther away"
             if self_rel is not None:
-                stripped = rp.self_relation(target_phrase)[1]
-                target_phrase = stripped
-                target_g = self._ground(target_phrase, categories) if target_phrase else None
-        ref_g = None
+                target_phrase = rp.self_relation(target_phrase)[1]
+                target_g = (
+                    self._ground(target_phrase, categories)
+                    if target_phrase and not rp.is_anaphor(target_phrase)
+                    else None
+                )
+        ref_g: Grounding | None = None
+        reference: str | None = None
         if ref_phrase:
             if rp.is_pronoun_reference(ref_phrase):
                 ref_phrase = None
                 if relation in ("near", "next_to"):
                     relation = "closer"
+            elif rp.is_anaphor(ref_phrase):  # "the cushion to the right of it"
+                if previous is not None:
+                    reference = previous.target or previous.reference
+                    ref_g = Grounding(reference, previous.confidence, "synonym", ref_phrase)
             else:
                 ref_g = self._ground(ref_phrase, categories)
-                if not ref_g.ok:
-                    # "the mug on the left" after a weak prep: try the reference as a self relation
-                    srel, sref = rp.self_relation(ref_phrase)
-                    if srel is not None and rp.self_relation(ref_phrase)[1] in ("", "side"):
-                        relation, ref_phrase, ref_g = srel, None, None
+        if ref_g is not None and ref_g.ok:
+            reference = ref_g.object_type
         target = target_g.object_type if target_g is not None and target_g.ok else None
-        reference = ref_g.object_type if ref_g is not None and ref_g.ok else None
         scores = [g.score for g in (target_g, ref_g) if g is not None and g.ok]
+        refers_to_one = re.search(r"\b(?:one|ones)\b", target_phrase) is not None
 
-        if area is not None or (target is None and reference is not None and not target_phrase):
-            kind = "area"
-            target = None
+        if area is not None:
+            kind, target = "area", None
+        elif target is None and reference is not None and not refers_to_one:
+            kind = "area"  # "wait left of the sofa", "go to where it is empty left of the bed"
         else:
             kind = "object"
-        if kind == "object" and c.intent == "wait" and target is not None:
+        waits = c.intent == "wait" and not approached
+        if kind == "object" and waits and target is not None and self_rel is None:
             if relation is None or relation in ("near", "next_to", "above"):
-                kind, relation, reference, target = "area", relation or "near", target, None
-                if relation == "above":
-                    relation = "near"
-        if relation is not None and reference is None:
-            if kind == "object" and target is not None:
-                reference = target  # relative to the target's own kind
-            elif kind == "object" and self_rel is None and ref_phrase:
-                relation = None
+                # "wait for me by the sofa": the free space near it
+                kind, reference, target = "area", target, None
+                relation = "near" if relation in (None, "above") else relation
+        if kind == "object" and target is None and previous is not None and refers_to_one:
+            if previous.kind == "object" and previous.target is not None:
+                # "the remote, the one next to the lamp" / "which table? the closer one"
+                target = previous.target
+                scores.append(previous.confidence)
         if self_rel is not None and relation is None:
             relation = self_rel
-            reference = target if kind == "object" else None
-        elif self_rel is not None and kind == "object" and reference is None:
-            reference = target
-        if relation is not None and relation not in RELATIONS:  # pragma: no cover - table bug
+        if kind == "object" and relation is not None and reference is None:
+            reference = target  # relative to the target's own kind
+        if kind == "area" and relation is None and reference is not None:
+            relation = "near"
+        if kind == "area" and reference is None:
             relation = None
-        if kind == "object" and target is None and reference is None:
+        if kind == "object" and target is None and reference is None and relation is None:
             return None
         if kind == "area" and area is None and reference is None:
             return None
-        if kind == "area" and relation is None and reference is not None:
-            relation = "near"
         confidence = min(scores) if scores else 0.5
         if kind == "object" and target is None:
             confidence *= 0.4
@@ -206,6 +231,8 @@ class RuleReasoner:
             if re.match(r"(?:the|your|my) ", text):  # "the left side of the sofa"
                 text = "on " + text
             text = "the free space " + text
+        if kind == "object" and previous is not None and refers_to_one and target is not None:
+            text = re.sub(r"^(?:the )?ones?\b", f"the {target_phrase_word(previous)}", text)
         text = re.sub(r"\s+", " ", text).strip()
         return GoalDescription(
             kind=kind,
@@ -215,6 +242,13 @@ class RuleReasoner:
             text=text,
             confidence=float(max(0.0, min(1.0, confidence))),
         )
+
+
+def target_phrase_word(goal: GoalDescription) -> str:
+    """A plain noun for a goal's target ("coffee table" for CoffeeTable)."""
+    from spnav_vlm.grounding import type_labels
+
+    return type_labels(goal.target)[0] if goal.target else "one"
 
 
 # ---------------------------------------------------------------------------------------------

@@ -39,6 +39,9 @@ _CONTRACTIONS = {
     "that's": "that is",
     "where's": "where is",
     "you're": "you are",
+    "you'll": "you will",
+    "we'll": "we will",
+    "isn't": "is not",
     "we're": "we are",
     "wanna": "want to",
     "gonna": "going to",
@@ -57,9 +60,15 @@ def normalise_instruction(text: str) -> str:
     return re.sub(r"\s+", " ", t).strip(" ,")
 
 
+_AND_VERB = (
+    r"\band (?=(?:go|stop|wait|stay|stand|take|bring|open|close|turn|switch|charge|check|put|sit|"
+    r"meet|hand|give|fetch|grab|pick|look|tell|let|park|hold|remain|come)\b)"
+)
+
+
 def split_clauses(norm: str) -> list[str]:
     """Clauses at punctuation and at "and then" / "then" / "after that"."""
-    parts = re.split(r"\s*,\s*|\b(?:and then|and after that|after that|then)\b", norm)
+    parts = re.split(r"\s*,\s*|\b(?:and then|and after that|after that|then)\b|" + _AND_VERB, norm)
     return [p.strip() for p in parts if p and p.strip()]
 
 
@@ -68,30 +77,39 @@ def split_clauses(norm: str) -> list[str]:
 # ---------------------------------------------------------------------------------------------
 _POLITE = (
     r"(?:hey|hi|hello|ok|okay|so|alright|robot|buddy|now|um|uh|well|and|first|please|kindly|just|"
-    r"quickly|oh|right|can you|could you|would you|will you|would you mind|do you mind|"
-    r"(?:i|we) (?:need|want|would like|wish) (?:you )?to|go ahead and|be a dear and|"
+    r"quickly|oh|can you|could you|would you|will you|would you mind|do you mind|"
+    r"(?:i|we) (?:need|want|would like|wish) (?:you )?to|"
+    r"your (?:goal|destination|target|task) is|the (?:goal|destination|target) is|"
+    r"go ahead and|be a dear and|"
     r"do me a favou?r and|help me(?: to)?|try to|i would love (?:it )?if you|you should|"
     r"you need to|you can|i need you to|i want you to|time to|it is time to|let us)"
 )
 _GO = (
     r"(?:go|walk|head|move|run|drive|navigate|proceed|travel|get|come|roll|hurry|step|"
     r"make your way|get yourself|take yourself|carry on|continue)"
-    r"(?: (?:over|on|back|straight|right|directly|up|down|ahead|across|quickly|slowly))*"
+    r"(?: (?:over|on|back|straight|directly|up|down|ahead|across|quickly|slowly))*"
     r"(?: (?:to|towards?|into|up to|on to|over to|until you reach|as far as))?"
 )
 _LEAD = r"(?:take|lead|bring|guide|escort|show) (?:me|us) (?:over )?(?:to|towards?)"
 _FIND = (
-    r"(?:find|locate|look for|search for|seek out|seek|spot|identify|point (?:to|at|out)|"
-    r"show me|where is|approach|reach|visit|check out|look at|face|go find|go get|"
-    r"go and find|go and get|navigate to|aim for|target)"
+    r"(?:(?:i|we) (?:need|want) you|find|locate|look for|look around for|search for|seek out|seek|spot|identify|"
+    r"point (?:to|at|out)|show me|where is|approach|reach|visit|check out|check on|"
+    r"check whether|check that|check if|check|take a look at|have a look at|look at|face|"
+    r"go find|go get|go and find|go and get|navigate to|aim for|target|head for|"
+    r"get close to|get closer to|drive up to|pull up to|"
+    r"(?:i|we) (?:am|are) looking for|dust off|dust|clean|wipe down|wipe|water|tidy up|tidy|"
+    r"inspect|examine|vacuum|turn on|turn off|switch on|switch off|open|"
+    r"save me a (?:place|seat|spot) (?:on|at|in)|position yourself (?:in|at|on)|"
+    r"take up a position (?:in|at|on))"
 )
 _FETCH = (
-    r"(?:bring|get|fetch|grab|pass|hand|give|pick up|pick|collect|retrieve|take)"
+    r"(?:bring|get|fetch|grab|pass|hand|give|pick up|pick|collect|retrieve|take|"
+    r"(?:i|we) (?:left|put|placed|dropped|forgot))"
     r"(?: (?:me|us|it|back|over|up))*"
 )
 _WAIT = (
-    r"(?:wait|stay|stand|hang out|hang around|stop|park|meet|remain|hold on|hover|linger|"
-    r"sit tight|idle|pause|be there|be waiting|wait around)"
+    r"(?:wait|stay|stand|hang out|hang around|stop|park|meet|remain|hold on|hold|hover|linger|"
+    r"sit tight|idle|pause|be there|be waiting|wait around|(?:i|we) will be|i will meet)"
     r"(?: yourself| itself)?(?: (?:for|with) (?:me|us))?(?: me| us)?"
     r"(?: (?:there|over there|here|somewhere|please))?"
 )
@@ -99,7 +117,7 @@ _SIT = (
     r"(?:(?:i|we) (?:want|would like|need|am going|are going|wish|would love|feel like|could)"
     r"(?: to)? |let me |let us |can i |could i |time to |i will )?"
     r"(?:sit|lie|relax|rest|sleep|nap|lounge|chill|lay|take a seat|have a seat|take a nap|"
-    r"take a rest|sitting|lying|resting)(?: (?:down|back|for a (?:bit|while|moment)))?"
+    r"take a rest)(?: (?:down|back|for a (?:bit|while|moment)))?"
     r"(?: (?:on|in|at|onto))?"
 )
 _PUT_VERB = (
@@ -107,7 +125,7 @@ _PUT_VERB = (
     r"put away|put down|set down)\b"
 )
 _LEADING_PREP = re.compile(
-    r"^(?:over )?(?:to|towards?|into|inside|onto|up to|"
+    r"^(?:over |up )?(?:to|towards?|into|inside|onto|up to|"
     r"in(?! front\b)(?! back\b)(?! between\b)|at(?! the back\b)|on(?! top\b))\s+"
 )
 
@@ -115,8 +133,8 @@ _INTENTS: tuple[tuple[str, re.Pattern], ...] = (
     ("sit", re.compile(r"^" + _SIT + r"\b")),
     ("wait", re.compile(r"^" + _WAIT + r"\b")),
     ("go", re.compile(r"^" + _LEAD + r"\b")),
-    ("fetch", re.compile(r"^" + _FETCH + r"\b")),
     ("go", re.compile(r"^" + _FIND + r"\b")),
+    ("fetch", re.compile(r"^" + _FETCH + r"\b")),
     ("go", re.compile(r"^" + _GO + r"\b")),
 )
 _PUT_RE = re.compile(r"^" + _PUT_VERB)
@@ -183,13 +201,15 @@ def strip_intent(clause: str) -> Clause:
             break
         if not matched:
             break
-    return Clause(intent, _strip_leading(t), prep)
+    return Clause(intent, _strip_leading(t, intent != "none"), prep)
 
 
-def _strip_leading(t: str) -> str:
+def _strip_leading(t: str, after_intent: bool = True) -> str:
+    """Politeness, and after an intent verb its preposition ("wait IN the open space")."""
     for _ in range(2):
         new = _POLITE_RE.sub("", t)
-        new = _LEADING_PREP.sub("", new)
+        if after_intent:
+            new = _LEADING_PREP.sub("", new)
         if new == t:
             break
         t = new
@@ -245,7 +265,7 @@ _RELATIONS: tuple[tuple[str, str, int], ...] = (
     ),
     (
         "above",
-        r"(?:(?:right|just|directly) )?\b(?:on (?:the )?top of|atop|above|over|upon|onto|"
+        r"(?:(?:right|just|directly) )?\b(?:on (?:the )?top of|atop|above|over(?! there| here)|upon|onto|"
         r"on the surface of|resting on|sitting on|lying on|standing on|off of|off|on)\b"
         + _NOT_SIDE,
         4,
@@ -259,7 +279,7 @@ _RELATIONS: tuple[tuple[str, str, int], ...] = (
     ),
     ("near", r"\b(?:in|inside|within|from|out of|at)\b" + _NOT_SIDE, 1),
 )
-_RELATION_RES = tuple((r, re.compile(p), s) for r, p, s in _RELATIONS)
+_RELATION_RES = tuple((r, re.compile(r"\b" + p), s) for r, p, s in _RELATIONS)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -326,7 +346,7 @@ def self_relation(phrase: str) -> tuple[str | None, str]:
 _AREA_RE = re.compile(
     r"\b(?:(?:open|free|empty|clear|vacant|unoccupied|bare|available|spare|wide|clean)\s+)*"
     r"(?:space|area|spot|place|gap|clearing|floor|zone|region|patch(?: of floor)?|corner|room|"
-    r"somewhere|anywhere|position|location|square|stretch)\b"
+    r"position|location|square|stretch)\b"
 )
 _ROOM_WORDS = re.compile(
     r"\b(?:kitchen|living room|bedroom|bathroom|hallway|hall|dining room|lounge|office|study|"
@@ -357,7 +377,8 @@ def is_pronoun_reference(phrase: str) -> bool:
 
 
 _CLAUSE_CUT = re.compile(
-    r"\b(?:so that|so|because|since|and|for|while|when|once|as soon as|if|in order to|where|"
+    r"\b(?:so that|so|because|since|and|for|while|when|until|till|once|as soon as|if|in order to|"
+    r"where|up close|is where|needs|is locked|is free|"
     r"which is|that is|who|thanks|thank you|please|quickly|asap|right now|now|i want|i need|"
     r"i would|i am|we are|to (?!the\b|a\b|an\b|my\b|your\b|our\b|this\b|that\b|it\b))\b"
 )
@@ -369,3 +390,30 @@ def trim_phrase(phrase: str) -> str:
     if m and m.start() > 0:
         phrase = phrase[: m.start()]
     return phrase.strip()
+
+
+_ANAPHOR_RE = re.compile(r"^(?:it|them|that|this|that one|this one|there|here|those|these)$")
+
+
+def is_anaphor(phrase: str) -> bool:
+    """Whether a phrase only points back to an earlier clause ("it", "that one")."""
+    return _ANAPHOR_RE.match(phrase.strip()) is not None
+
+
+_FRONTED_RE = re.compile(
+    r"\b(?:there is|there are|there s|you will see|you will find|you can see|you see|"
+    r"you will notice|sits|stands|lies)\b"
+)
+
+
+def fronted_target(rest: str, rel: RelationMatch) -> tuple[str, str] | None:
+    """ "beside the dresser there is a painting" -> (reference phrase, target phrase), or None."""
+    after = rest[rel.end :]
+    m = _FRONTED_RE.search(after)
+    if m is None or m.start() == 0:
+        return None
+    target = trim_phrase(after[m.end() :].strip())
+    reference = after[: m.start()].strip()
+    if not target or not reference:
+        return None
+    return reference, target

@@ -19,3 +19,13 @@ def minilm():
     from spnav_vlm.embeddings import MiniLMEncoder
 
     return MiniLMEncoder()
+
+
+@pytest.fixture(scope="module")
+def torch_one_thread():
+    """One intra-op thread for the tiny models: on a shared 2-core CPU more threads only thrash."""
+    torch = pytest.importorskip("torch")
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

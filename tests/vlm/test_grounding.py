@@ -5,6 +5,8 @@ import pytest
 from spnav_jax.data.vocab import OBJECT_TYPES
 from spnav_vlm.grounding import Grounder, normalise_phrase, singular, type_labels
 
+pytestmark = pytest.mark.usefixtures("torch_one_thread")
+
 
 @pytest.fixture(scope="module")
 def grounder(minilm):

@@ -15,6 +15,8 @@ from spnav_vlm.navipoint import (
     question_text,
 )
 
+pytestmark = pytest.mark.usefixtures("torch_one_thread")
+
 
 def test_question_matches_dataset_format():
     q = question_text("the open space left of the sofa.")

@@ -22,6 +22,7 @@ from spnav_vlm.reasoners import (
     goal_from_json,
 )
 
+pytestmark = pytest.mark.usefixtures("torch_one_thread")
 HANDWRITTEN = Path(__file__).resolve().parents[1] / "data" / "instructions_handwritten.jsonl"
 
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch")
+pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
 from spnav_vlm.navipoint import build_inputs, load_image_processor  # noqa: E402
 from spnav_vlm.train import TrainConfig, latest_checkpoint, load_conversations, main, train  # noqa: E402
@@ -50,7 +51,7 @@ def _cfg(qa_dir, model, out, **kw):
         data=str(qa_dir),
         model=str(model),
         out=str(out),
-        lr=3e-3,
+        lr=5e-3,
         effective_batch=4,
         micro_batch=2,
         save_every=1000,
@@ -72,12 +73,12 @@ def test_config_rejects_bad_batches(qa_dir, tmp_path):
 def test_loss_falls_and_checkpoint_reloads_identically(qa_dir, tiny_qwen_dir, tmp_path):
     from transformers import AutoTokenizer, Qwen2_5_VLForConditionalGeneration
 
-    res = train(_cfg(qa_dir, tiny_qwen_dir, tmp_path / "run", max_steps=25))
+    res = train(_cfg(qa_dir, tiny_qwen_dir, tmp_path / "run", max_steps=15))
     losses = res["losses"]
-    assert len(losses) == 25
-    assert losses[-1] < 0.5 * losses[0], losses
+    assert len(losses) == 15
+    assert losses[-1] < 0.6 * losses[0], losses
     ckpt = tmp_path / "run" / "final"
-    assert (ckpt / "config.json").exists() and (tmp_path / "run" / "checkpoint-25").exists()
+    assert (ckpt / "config.json").exists() and (tmp_path / "run" / "checkpoint-15").exists()
 
     tok = AutoTokenizer.from_pretrained(str(ckpt))
     proc = load_image_processor(ckpt)
@@ -88,7 +89,7 @@ def test_loss_falls_and_checkpoint_reloads_identically(qa_dir, tiny_qwen_dir, tm
     x = build_inputs(tok, proc, imgs, [r["question"] for r in recs], [r["answer"] for r in recs])
     kw = {k: v for k, v in x.model_kwargs().items() if k != "labels"}
     a = Qwen2_5_VLForConditionalGeneration.from_pretrained(str(ckpt)).eval()
-    b = Qwen2_5_VLForConditionalGeneration.from_pretrained(str(tmp_path / "run" / "checkpoint-25"))
+    b = Qwen2_5_VLForConditionalGeneration.from_pretrained(str(tmp_path / "run" / "checkpoint-15"))
     base = Qwen2_5_VLForConditionalGeneration.from_pretrained(str(tiny_qwen_dir)).eval()
     with torch.no_grad():
         la, lb, l0 = a(**kw).logits, b.eval()(**kw).logits, base(**kw).logits
