@@ -278,3 +278,16 @@ def test_batched_equals_looped_and_no_recompilation():
     pl.plan_step_jit(one(new_states), one(ms), one(poses2), one(goals), CFG)
     assert pl.plan_batch._cache_size() == n_batch
     assert pl.plan_step_jit._cache_size() == n_step
+
+
+def test_fast_traversable_equals_mapping_traversable():
+    rng = np.random.default_rng(5)
+    occ = rng.random((SIZE, SIZE)) < 0.03
+    occ[0, :5] = occ[-1, -3:] = occ[:, 0] = True  # touching the borders
+    ms = map_state_from_occupancy(occ)
+    ms = ms._replace(explored=jnp.asarray(rng.random((SIZE, SIZE)) < 0.8))
+    for radius in (0.0, 0.05, 0.18, 0.3):
+        for unknown_free in (True, False):
+            cfg = pl.PlannerConfig(map=MAPCFG, agent_radius_m=radius, unknown_is_free=unknown_free)
+            ref = mapping.traversable(ms, MAPCFG, radius, unknown_free)
+            np.testing.assert_array_equal(np.asarray(pl._traversable(ms, cfg)), np.asarray(ref))
