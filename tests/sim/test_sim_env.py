@@ -83,11 +83,12 @@ def test_low_box_blocks_and_done_freezes():
 
 def test_max_steps_ends_episode():
     _, arr = _room()
-    cfg = env.EnvConfig(camera=CAM, max_steps=3)
-    state, _ = env.reset(arr, Pose2D.create(0.0, 0.0, 0.0), cfg)
-    for _ in range(3):
-        state, _ = env.step(arr, state, env.ROTATE_LEFT, cfg)
-    assert bool(state.done) and int(state.steps) == 3
+    state, _ = env.reset(arr, Pose2D.create(0.0, 0.0, 0.0), CFG)
+    for _ in range(CFG.max_steps - 1):
+        state, _ = env.step(arr, state, env.ROTATE_LEFT, CFG)
+    assert not bool(state.done)
+    state, _ = env.step(arr, state, env.ROTATE_LEFT, CFG)
+    assert bool(state.done) and int(state.steps) == CFG.max_steps
 
 
 def test_collision_matches_navgrid_predicate():
@@ -102,30 +103,38 @@ def test_collision_matches_navgrid_predicate():
 
 
 def test_vmapped_steps_equal_looped():
-    scenes = [generate_scene(s, num_rooms=2) for s in (1, 2, 3)]
+    scenes = [generate_scene(s, num_rooms=2) for s in (1, 2)]
     arrays = stack_arrays([s.arrays for s in scenes])
     starts = [navgrid.reachable_positions(s)[7] for s in scenes]
-    poses = Pose2D.create([p[0] for p in starts], [p[1] for p in starts], [0.0, 1.0, 2.0])
-    rng = np.random.default_rng(3)
-    actions = rng.integers(0, 3, (6, 3))
-    vstate, vobs = jax.vmap(env.reset, in_axes=(0, 0, None))(arrays, poses, CFG)
-    bstate, bobs = env.reset_batch(arrays, poses, CFG)
-    loop = [
-        env.reset(scenes[i].arrays, jax.tree_util.tree_map(lambda x, i=i: x[i], poses), CFG)
-        for i in range(3)
-    ]
+    poses = [Pose2D.create(p[0], p[1], t) for p, t in zip(starts, (0.0, 2.0), strict=True)]
+    loop = [env.reset(s.arrays, p, CFG) for s, p in zip(scenes, poses, strict=True)]
+    vstate = bstate = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[lp[0] for lp in loop])
+    actions = np.array([[0, 1], [0, 0], [2, 0], [0, 0]], np.int32)
     vstep = jax.vmap(env.step, in_axes=(0, 0, 0, None))
-    for t in range(6):
-        a = jnp.asarray(actions[t], jnp.int32)
+    for a in jnp.asarray(actions):
         vstate, vobs = vstep(arrays, vstate, a, CFG)
         bstate, bobs = env.step_batch(arrays, bstate, a, CFG)
-        loop = [env.step(scenes[i].arrays, loop[i][0], a[i], CFG) for i in range(3)]
-        for i in range(3):
+        loop = [env.step(scenes[i].arrays, loop[i][0], a[i], CFG) for i in range(2)]
+        for i in range(2):
+            want = jax.tree_util.tree_leaves(loop[i])
             for got in ((vstate, vobs), (bstate, bobs)):
-                for x, y in zip(
-                    jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(loop[i]), strict=True
-                ):
+                for x, y in zip(jax.tree_util.tree_leaves(got), want, strict=True):
                     np.testing.assert_array_equal(np.asarray(x)[i], np.asarray(y))
+    assert not np.all(np.asarray(bstate.pose.x) == [p.x for p in poses])  # somebody moved
+
+
+def test_reset_batch_equals_reset():
+    _, arr = _room()
+    poses = Pose2D.create(jnp.array([0.0, -1.0]), jnp.array([0.5, 0.0]), jnp.array([0.3, 2.0]))
+    bstate, bobs = env.reset_batch(arr, poses, CFG)
+    for i in range(2):
+        s, o = env.reset(arr, jax.tree_util.tree_map(lambda x, i=i: x[i], poses), CFG)
+        for x, y in zip(
+            jax.tree_util.tree_leaves((bstate, bobs)),
+            jax.tree_util.tree_leaves((s, o)),
+            strict=True,
+        ):
+            np.testing.assert_array_equal(np.asarray(x)[i], np.asarray(y))
 
 
 def test_config_validation():

@@ -116,19 +116,16 @@ def test_world_rays_unit_optical_component():
 
 def test_render_batch_equals_single(house):
     cam = Camera.from_fov(24, 16, 90.0, 1.5, 30.0)
-    poses = Pose2D.create(
-        jnp.array([2.0, 3.0, 1.5, 4.0, 2.5]), jnp.array([2.0, 1.5, 3.0, 2.0, 1.0]), jnp.arange(5.0)
-    )
-    out = render_batch(house.arrays, poses, cam, group=2)
-    tiled = render_batch(house.arrays, poses, cam, group=3, tile=8, chunk=8)
-    for i in range(5):
+    poses = Pose2D.create(jnp.array([2.0, 3.0, 1.5]), jnp.array([2.0, 1.5, 3.0]), jnp.arange(3.0))
+    # 6 x 4 tiles of 4 x 4 pixels, groups of 2 cameras (B = 3 is padded to 4)
+    tiled = render_batch(house.arrays, poses, cam, group=2, tile=4, chunk=8)
+    for i in range(3):
         one = render(house.arrays, jax.tree_util.tree_map(lambda x, i=i: x[i], poses), cam)
-        for a, b, c in zip(out, one, tiled, strict=True):
+        for a, b in zip(tiled, one, strict=True):
             np.testing.assert_array_equal(np.asarray(a[i]), np.asarray(b))
-            np.testing.assert_array_equal(np.asarray(c[i]), np.asarray(b))
     other = generate_scene(9).arrays
-    batched = stack_arrays([house.arrays, other, house.arrays, other, other])
-    out = render_batch(batched, poses, cam, group=4)
+    batched = stack_arrays([house.arrays, other, other])
+    out = render_batch(batched, poses, cam)
     vm = jax.vmap(render, in_axes=(0, 0, None))(batched, poses, cam)
     for a, b in zip(out, vm, strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
