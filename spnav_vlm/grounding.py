@@ -32,6 +32,7 @@ from spnav_jax.data.vocab import OBJECT_TYPES, SUPERCATEGORIES, SYNONYMS
 log = logging.getLogger(__name__)
 
 __all__ = [
+    "EXTRA_SYNONYMS",
     "GroundingMethod",
     "Grounding",
     "Grounder",
@@ -98,9 +99,26 @@ def _camel_words(name: str) -> str:
     )
 
 
+# Grounding-only synonyms: names people use that the instruction generator must not emit
+# (appending them to SYNONYMS would change the generated dataset).
+EXTRA_SYNONYMS: dict[str, tuple[str, ...]] = {
+    "TVStand": ("television stand", "tv unit", "television cabinet", "tv console"),
+    "Television": ("flat screen", "tv screen"),
+    "GarbageCan": ("trash bin", "waste bin", "dustbin", "trash", "garbage"),
+    "Sofa": ("sofa bed",),
+    "HousePlant": ("pot plant", "houseplant", "plant pot"),
+    "CounterTop": ("kitchen worktop", "benchtop"),
+    "Fridge": ("freezer", "fridge freezer"),
+    "Mug": ("coffee cup",),
+    "SoapBottle": ("soap pump", "liquid soap"),
+    "Laptop": ("laptop computer",),
+}
+
+
 def type_labels(object_type: str) -> tuple[str, ...]:
     """All phrases that name ``object_type``: its synonyms and its CamelCase name as words."""
-    labels = [normalise_phrase(s) for s in SYNONYMS.get(object_type, ())]
+    names = SYNONYMS.get(object_type, ()) + EXTRA_SYNONYMS.get(object_type, ())
+    labels = [normalise_phrase(s) for s in names]
     camel = _camel_words(object_type)
     if camel not in labels:
         labels.append(camel)

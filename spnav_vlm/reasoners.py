@@ -147,8 +147,16 @@ class RuleReasoner:
         if primary is not None:
             untrimmed = target_phrase
         relation = primary.relation if primary is not None else None
-        if primary is not None and primary.strength <= 1 and rp.is_room(ref_phrase or ""):
-            relation, ref_phrase = None, None  # "the sofa in the living room"
+        if (
+            primary is not None
+            and primary.strength <= 1
+            and rp.is_room(ref_phrase or "")
+            and not self.grounder(ref_phrase or "", categories, use_embeddings=False).ok
+        ):
+            relation, ref_phrase = (
+                None,
+                None,
+            )  # "the sofa in the living room", not "kitchen counter"
         area = rp.area_noun(target_phrase)
         # an area phrase names an object only through a synonym ("tea area"), never by embedding
         target_g = (
@@ -196,7 +204,13 @@ class RuleReasoner:
 
         if area is not None:
             kind, target = "area", None
-        elif target is None and reference is not None and not refers_to_one:
+        elif (
+            target is None
+            and reference is not None
+            and not refers_to_one
+            # "grab the orange from the table": one cannot fetch or sit on free space
+            and not (c.intent in ("fetch", "sit") and target_phrase)
+        ):
             kind = "area"  # "wait left of the sofa", "go to where it is empty left of the bed"
         else:
             kind = "object"

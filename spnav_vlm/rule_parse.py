@@ -85,7 +85,8 @@ _POLITE = (
     r"you need to|you can|i need you to|i want you to|time to|it is time to|let us)"
 )
 _GO = (
-    r"(?:go|walk|head|move|run|drive|navigate|proceed|travel|get|come|roll|hurry|step|"
+    r"(?:go|walk|head|move|run|drive|navigate|proceed|travel|get|come|roll|hurry|step|scoot|"
+    r"zip|dash|rush|wander|stroll|wheel|trundle|"
     r"make your way|get yourself|take yourself|carry on|continue)"
     r"(?: (?:over|on|back|straight|directly|up|down|ahead|across|quickly|slowly))*"
     r"(?: (?:to|towards?|into|up to|on to|over to|until you reach|as far as))?"

@@ -93,20 +93,55 @@ def test_protocol():
 
 
 # Pinned accuracy on the hand-written instructions: the reached level minus a small margin.
-# Reached (2026-12-13): MiniLM grounding 1.00 exact; synonym-only 0.985 exact.
+# Reached (2026-12-13, 173 instructions): MiniLM grounding 0.988 exact; synonym-only 0.977.
+# The 40 "heldout" ones were written after the parser and scored 0.875 exact on first contact.
 def test_handwritten_accuracy_with_minilm(rule):
     records = load_labelled(HANDWRITTEN)
     assert len(records) >= 100
     res = score_reasoner(rule, records)
     acc = res["accuracy"]
-    assert acc["exact"] >= 0.96, res["failures"]
+    assert acc["exact"] >= 0.97, res["failures"]
     for f in ("status", "kind", "target", "relation", "reference"):
-        assert acc[f] >= 0.97, (f, res["failures"])
+        assert acc[f] >= 0.975, (f, res["failures"])
 
 
 def test_handwritten_accuracy_synonym_only():
     res = score_reasoner(RuleReasoner(Grounder(None)), load_labelled(HANDWRITTEN))
-    assert res["accuracy"]["exact"] >= 0.95, res["failures"]
+    assert res["accuracy"]["exact"] >= 0.96, res["failures"]
+
+
+def test_dataset_instructions_are_parsed():
+    """The dataset's own generated instructions (spnav_jax.data.instructions) and their goals."""
+    instructions = pytest.importorskip("spnav_jax.data.instructions")
+    import numpy as np
+
+    from spnav_jax.data.vocab import OBJECT_TYPES
+
+    rng = np.random.default_rng(123)
+    rule = RuleReasoner(Grounder(None))
+    insts = []
+    object_rels = list(instructions.OBJECT_RELATION_PHRASES) + ["closer", "farther"]
+    while len(insts) < 300:
+        ref = str(rng.choice(OBJECT_TYPES))
+        if len(insts) % 2:
+            rel = str(rng.choice(list(instructions.AREA_RELATION_PHRASES)))
+            insts.append(instructions.area_instruction(rel, ref, 1, rng))
+            continue
+        rel = str(rng.choice(object_rels))
+        target = ref if rel in ("closer", "farther") else str(rng.choice(OBJECT_TYPES))
+        if target == ref and rel not in ("closer", "farther"):
+            continue
+        try:
+            insts.append(instructions.object_instruction(target, rel, ref, 0, 1, rng))
+        except (ValueError, KeyError, IndexError):  # no template fits this triplet
+            continue
+    wrong = []
+    for inst in insts:
+        g, want = rule(inst.text), inst.goal_description()
+        if _fields(g) != _fields(want):
+            wrong.append((inst.text, _fields(want), _fields(g)))
+    # reached 1.00 on 4 x 1,315 generated instructions (seeds 0, 1, 7, 11)
+    assert len(wrong) <= 0.02 * len(insts), wrong
 
 
 # ---------------------------------------------------------------------------------------------
