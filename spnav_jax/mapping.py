@@ -19,6 +19,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from spnav_jax.camera import Camera, pixel_rays
 from spnav_jax.geometry import Pose2D
@@ -249,26 +250,42 @@ def _check_state(state: MapState, config: MapConfig, batch_ndim: int = 0) -> Non
         ("log_odds", state.log_odds, jnp.float32),
         ("explored", state.explored, jnp.bool_),
     ):
-        shape = tuple(jnp.shape(leaf))
+        shape = tuple(np.shape(leaf))
         if len(shape) != batch_ndim + 2 or shape[batch_ndim:] != (s, s):
             lead = "B, " * batch_ndim
             raise ValueError(f"MapState.{name} has shape {shape}, expected ({lead}{s}, {s})")
-        if jnp.result_type(leaf) != dtype:
-            raise TypeError(
-                f"MapState.{name} has dtype {jnp.result_type(leaf)}, expected {jnp.dtype(dtype)}"
-            )
+        got = leaf.dtype if hasattr(leaf, "dtype") else np.result_type(leaf)
+        if got != dtype:
+            raise TypeError(f"MapState.{name} has dtype {got}, expected {np.dtype(dtype)}")
+
+
+def _as_float32(x, what: str, allowed: tuple[type, ...]):
+    """``x`` as a strong float32 array, without dispatching work for one that already is.
+
+    Python and numpy values become numpy float32 (jit transfers them in its fast path); jax
+    arrays and tracers of another dtype, or weakly typed ones, are cast with ``astype``. One
+    dtype inside the jit: a float64, float16 or Python-float input must not compile a second
+    version. These checks run on every call, so they stay cheap (~10 us, not ~100 us).
+    """
+    dtype = np.result_type(x) if not isinstance(x, jax.Array) else x.dtype
+    if not any(np.issubdtype(dtype, kind) for kind in allowed):
+        raise TypeError(f"{what} must be a real number array, got dtype {dtype}")
+    if isinstance(x, jax.Array):
+        if x.dtype == jnp.float32 and not getattr(x, "weak_type", False):
+            return x
+        return x.astype(jnp.float32)
+    return np.asarray(x, np.float32)
 
 
 def _check_depth(depth, camera: Camera, batch: tuple[int, ...]) -> jax.Array:
-    depth = jnp.asarray(depth)
     expected = (*batch, camera.height, camera.width)
-    if depth.shape != expected:
+    if np.shape(depth) != expected:
         names = "B, H, W" if batch else "H, W"
-        raise ValueError(f"depth has shape {depth.shape}, expected ({names}) = {expected}")
-    if not jnp.issubdtype(depth.dtype, jnp.floating):
-        raise TypeError(f"depth must be a floating array in metres, got dtype {depth.dtype}")
-    # One dtype inside the jit: a float64 or float16 input must not compile a second version.
-    return depth.astype(jnp.float32)
+        raise ValueError(f"depth has shape {np.shape(depth)}, expected ({names}) = {expected}")
+    dtype = depth.dtype if isinstance(depth, jax.Array) else np.result_type(depth)
+    if not np.issubdtype(dtype, np.floating):
+        raise TypeError(f"depth must be a floating array in metres, got dtype {dtype}")
+    return _as_float32(depth, "depth", (np.floating,))
 
 
 def _check_pose(pose: Pose2D, batch: tuple[int, ...]) -> Pose2D:
@@ -276,15 +293,9 @@ def _check_pose(pose: Pose2D, batch: tuple[int, ...]) -> Pose2D:
         raise TypeError(f"pose must be a Pose2D, got {type(pose).__name__}")
     leaves = []
     for name, leaf in zip(Pose2D._fields, pose, strict=True):
-        leaf = jnp.asarray(leaf)
-        if leaf.shape != batch:
-            raise ValueError(f"Pose2D.{name} has shape {leaf.shape}, expected {batch}")
-        if not jnp.issubdtype(leaf.dtype, jnp.floating) and not jnp.issubdtype(
-            leaf.dtype, jnp.integer
-        ):
-            raise TypeError(f"Pose2D.{name} must be real, got dtype {leaf.dtype}")
-        # Strong float32 leaves: a Python float (weak type) would compile a second version.
-        leaves.append(leaf.astype(jnp.float32))
+        if np.shape(leaf) != batch:
+            raise ValueError(f"Pose2D.{name} has shape {np.shape(leaf)}, expected {batch}")
+        leaves.append(_as_float32(leaf, f"Pose2D.{name}", (np.floating, np.integer)))
     return Pose2D(*leaves)
 
 
@@ -293,10 +304,10 @@ def _check_camera(camera: Camera, batch: tuple[int, ...]) -> Camera:
         raise TypeError(f"camera must be a Camera, got {type(camera).__name__}")
     fields = {}
     for name in ("vfov_deg", "height_m", "pitch_deg"):
-        leaf = jnp.asarray(getattr(camera, name))
-        if leaf.shape not in ((), batch):
-            raise ValueError(f"Camera.{name} has shape {leaf.shape}, expected () or {batch}")
-        fields[name] = leaf.astype(jnp.float32)
+        leaf = getattr(camera, name)
+        if np.shape(leaf) not in ((), batch):
+            raise ValueError(f"Camera.{name} has shape {np.shape(leaf)}, expected () or {batch}")
+        fields[name] = _as_float32(leaf, f"Camera.{name}", (np.floating, np.integer))
     return dataclasses.replace(camera, **fields)
 
 

@@ -1,3 +1,4 @@
+import contextlib
 import functools
 import math
 
@@ -426,29 +427,54 @@ def test_fuse_batch_with_per_episode_cameras(small_config):
         np.testing.assert_array_equal(np.asarray(out.explored[i]), np.asarray(one.explored))
 
 
+@contextlib.contextmanager
+def count_compiles():
+    """Count XLA backend compilations of functions whose name mentions ``fuse``."""
+    names = []
+
+    def listener(event, duration, **kwargs):
+        if event == "/jax/core/compile/backend_compile_duration":
+            names.append(str(kwargs.get("fun_name", "")))
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        yield names
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+
+
 def test_float32_and_no_recompilation(small_config, small_camera):
     cfg, cam = small_config, small_camera
     depth, _ = frame(cam, 2.0)
+    with count_compiles() as first:
+        # A shape not used elsewhere in this file, so the first call must compile.
+        cam2 = Camera.from_fov(40, 30, 60.0, 1.5, 0.0)
+        mapping.fuse(
+            mapping.init(cfg), np.ones((30, 40), np.float32), Pose2D.create(0, 0, 0), cam2, cfg
+        )
+    assert any("fuse" in n for n in first)  # the counter sees compilations
     state = mapping.fuse(
         mapping.init(cfg), depth.astype(np.float32), Pose2D.create(0, 0, 0), cam, cfg
     )
-    before = mapping._fuse_jit._cache_size()
     rng = np.random.default_rng(0)
-    for i in range(4):
-        # Python floats, float64 numpy depth, float32 arrays and a fresh but equal config
-        # and camera must all reuse the compiled function.
-        pose = Pose2D(float(rng.uniform(-1, 1)), float(rng.uniform(-1, 1)), 0.1 * i)
-        d = depth * (1.0 + 0.1 * i) if i % 2 else (depth * 0.9).astype(np.float32)
-        c = Camera.from_fov(64, 48, 60.0 + i, 1.5, float(i))
-        state = mapping.fuse(state, d, pose, c, MapConfig(size=96, resolution=0.1, max_depth_m=4.0))
-        assert state.log_odds.dtype == jnp.float32 and state.explored.dtype == jnp.bool_
-    assert mapping._fuse_jit._cache_size() == before
+    with count_compiles() as compiles:
+        for i in range(4):
+            # Python floats, float64 numpy depth, float32 arrays and a fresh but equal config
+            # and camera must all reuse the compiled function.
+            pose = Pose2D(float(rng.uniform(-1, 1)), float(rng.uniform(-1, 1)), 0.1 * i)
+            d = depth * (1.0 + 0.1 * i) if i % 2 else jnp.asarray(depth * 0.9, jnp.float32)
+            c = Camera.from_fov(64, 48, 60.0 + i, 1.5, float(i))
+            state = mapping.fuse(
+                state, d, pose, c, MapConfig(size=96, resolution=0.1, max_depth_m=4.0)
+            )
+            assert state.log_odds.dtype == jnp.float32 and state.explored.dtype == jnp.bool_
+    assert [n for n in compiles if "fuse" in n] == []
     states, depths, poses = batch_inputs(cfg, cam, 3)
     states = mapping.fuse_batch(states, depths, poses, cam, cfg)
-    n = mapping._fuse_batch_jit._cache_size()
-    for _ in range(3):
-        states = mapping.fuse_batch(states, np.asarray(depths, np.float64), poses, cam, cfg)
-    assert mapping._fuse_batch_jit._cache_size() == n
+    with count_compiles() as compiles:
+        for _ in range(3):
+            states = mapping.fuse_batch(states, np.asarray(depths, np.float64), poses, cam, cfg)
+    assert [n for n in compiles if "fuse" in n] == []
 
 
 @pytest.mark.slow
