@@ -137,7 +137,8 @@ class SamplerConfig:
       floor_max_m: a pixel whose world point lies below this height is floor.
       occlusion_tol_m: the goal point counts as visible when its projected pixel's depth is
         within this of the goal's own depth.
-      min_geodesic_m, max_geodesic_m: accepted start-to-goal geodesic distances.
+      min_geodesic_m, max_geodesic_m: accepted start-to-goal geodesic distances (outside
+        them the 10-30-step expert mostly fails anyway).
     """
 
     relation: rel.RelationConfig = rel.RelationConfig()
@@ -146,8 +147,8 @@ class SamplerConfig:
     min_area_pixels: int = 300
     floor_max_m: float = 0.05
     occlusion_tol_m: float = 0.25
-    min_geodesic_m: float = 2.0
-    max_geodesic_m: float = 8.0
+    min_geodesic_m: float = 2.5
+    max_geodesic_m: float = 7.0
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

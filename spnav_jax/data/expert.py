@@ -3,12 +3,14 @@
 The path is the 8-connected A* path of :func:`spnav_jax.sim.navgrid.shortest_path` from the
 start to the goal's nav-grid point. The actions follow it by pure pursuit with the simulator's
 own kinematics (``EnvConfig.step_m``, ``turn_deg``, and the same collision test: a disc of
-``agent_radius_m`` at the half-way point and at the end of each move): aim at the path point
-``lookahead`` points past the nearest one; MoveAhead when the heading error is at most
-``align_frac`` of a turn (above one half, so a diagonal path does not make it zigzag), otherwise
-rotate towards it; Done as soon as the agent is within ``stop_m`` of the goal
-(or at the path's end, if that is within ``success_m - margin_m``). A rollout that collides,
-exceeds ``max_steps`` or ends too far away returns None.
+``agent_radius_m`` at the half-way point and at the end of each move): aim at the farthest of
+the next ``lookahead`` path points that is in straight collision-free sight (at least the next
+one); MoveAhead when the heading error is at most ``align_frac`` of a turn (above one half, so a
+diagonal path does not make it zigzag; if that move is blocked, turn to the neighbouring heading
+on the target's side when its move is free), otherwise rotate towards it. Done as soon as the
+agent is within ``stop_m`` of the goal (``object_stop_m`` for an object, whose centre lies inside
+furniture), or within ``end_m`` of the path's end with the goal within ``success_m - margin_m``.
+A rollout that collides, exceeds ``max_steps`` or ends too far away returns None.
 
 :func:`replay` runs action sequences through ``spnav_jax.sim.env.step_batch`` (a tiny camera,
 since only the poses matter) and reports where each ended, so generation keeps only trajectories
@@ -38,15 +40,19 @@ class ExpertConfig:
 
     success_m: float = 1.0
     stop_m: float = 0.3
+    object_stop_m: float = 0.9
     margin_m: float = 0.05
-    lookahead: int = 3
+    lookahead: int = 4
+    end_m: float = 0.4
     align_frac: float = 0.75
     min_steps: int = 10
     max_steps: int = 30
 
     def __post_init__(self) -> None:
-        if not 0 < self.stop_m <= self.success_m:
-            raise ValueError(f"need 0 < stop_m <= success_m, got {self.stop_m}, {self.success_m}")
+        for name in ("stop_m", "object_stop_m"):
+            v = getattr(self, name)
+            if not 0 < v <= self.success_m:
+                raise ValueError(f"need 0 < {name} <= success_m, got {v}, {self.success_m}")
         if not 1 <= self.min_steps <= self.max_steps:
             raise ValueError(
                 f"need 1 <= min_steps <= max_steps, got {self.min_steps}, {self.max_steps}"
@@ -59,6 +65,28 @@ def _blocked(lo: np.ndarray, hi: np.ndarray, x: float, z: float, radius: float) 
     dx = np.maximum(np.maximum(lo[:, 0] - x, x - hi[:, 0]), 0)
     dz = np.maximum(np.maximum(lo[:, 2] - z, z - hi[:, 2]), 0)
     return bool(np.any(dx * dx + dz * dz < radius * radius))
+
+
+def _move_free(lo, hi, x: float, z: float, th: float, step: float, radius: float) -> bool:
+    """The simulator's MoveAhead test: free at the half-way point and at the end."""
+    c, s = math.cos(th), math.sin(th)
+    return not (
+        _blocked(lo, hi, x + 0.5 * step * c, z + 0.5 * step * s, radius)
+        or _blocked(lo, hi, x + step * c, z + step * s, radius)
+    )
+
+
+def _segment_free(lo, hi, a, b, radius: float, spacing: float = 0.05) -> bool:
+    """Whether a disc of ``radius`` swept from a to b (world x, z) touches no box."""
+    if lo.size == 0:
+        return True
+    n = max(2, int(math.ceil(math.hypot(b[0] - a[0], b[1] - a[1]) / spacing)) + 1)
+    t = np.linspace(0.0, 1.0, n)[:, None]
+    px = a[0] + t * (b[0] - a[0])
+    pz = a[1] + t * (b[1] - a[1])
+    dx = np.maximum(np.maximum(lo[None, :, 0] - px, px - hi[None, :, 0]), 0)
+    dz = np.maximum(np.maximum(lo[None, :, 2] - pz, pz - hi[None, :, 2]), 0)
+    return not bool(np.any(dx * dx + dz * dz < radius * radius))
 
 
 def _collision_boxes(arrays: SceneArrays, config: sim_env.EnvConfig):
@@ -79,12 +107,18 @@ def plan_actions(
     goal_xz: tuple[float, float],
     config: sim_env.EnvConfig | None = None,
     expert: ExpertConfig = ExpertConfig(),
+    stop_m: float | None = None,
 ) -> list[int] | None:
     """Expert actions from ``start`` (x, z, theta) to within ``stop_m`` of ``goal_xz``, or None.
 
-    The returned list ends with Done (3) and has ``min_steps..max_steps`` actions.
+    ``stop_m`` defaults to ``expert.stop_m``; generation uses ``expert.object_stop_m`` for
+    objects (whose centre is inside furniture). The returned list ends with Done (3) and has
+    ``min_steps..max_steps`` actions.
     """
     config = config or sim_env.EnvConfig()
+    stop_m = expert.stop_m if stop_m is None else float(stop_m)
+    if not 0 < stop_m <= expert.success_m:
+        raise ValueError(f"need 0 < stop_m <= success_m, got {stop_m}, {expert.success_m}")
     path = navgrid.shortest_path(grid, start[:2], goal_xz)
     if len(path) == 0:
         return None
@@ -101,29 +135,40 @@ def plan_actions(
         dist = math.hypot(gx - x, gz - z)
         d_path = np.hypot(path[near:, 0] - x, path[near:, 1] - z)
         near += int(np.argmin(d_path))
-        at_end = near == len(path) - 1 and d_path.min() < step
-        if dist <= expert.stop_m or (at_end and dist <= expert.success_m - expert.margin_m):
+        at_end = math.hypot(path[-1, 0] - x, path[-1, 1] - z) <= expert.end_m
+        if dist <= stop_m or (at_end and dist <= expert.success_m - expert.margin_m):
             actions.append(sim_env.DONE)
             break
-        tgt = path[min(near + expert.lookahead, len(path) - 1)]
+        # Aim at the farthest of the next ``lookahead`` path points in straight, collision-free
+        # sight (at least the next one): a stable aim that does not cut corners.
+        idx = min(near + 1, len(path) - 1)
+        for k in range(min(near + expert.lookahead, len(path) - 1), near + 1, -1):
+            if _segment_free(lo, hi, (x, z), path[k], r):
+                idx = k
+                break
+        tgt = path[idx]
         if math.hypot(tgt[0] - x, tgt[1] - z) < 1e-6:
             tgt = (gx, gz)
         err = math.atan2(tgt[1] - z, tgt[0] - x) - th
         err = (err + math.pi) % (2 * math.pi) - math.pi
-        if abs(err) <= align:
-            c, s = math.cos(th), math.sin(th)
-            nx, nz = x + step * c, z + step * s
-            if _blocked(lo, hi, x + 0.5 * step * c, z + 0.5 * step * s, r) or _blocked(
-                lo, hi, nx, nz, r
-            ):
-                return None
-            x, z = nx, nz
-            actions.append(sim_env.MOVE_AHEAD)
+        if abs(err) > align:
+            action = sim_env.ROTATE_LEFT if err > 0 else sim_env.ROTATE_RIGHT
+        elif _move_free(lo, hi, x, z, th, step, r):
+            action = sim_env.MOVE_AHEAD
+        elif err != 0 and _move_free(lo, hi, x, z, th + math.copysign(turn, err), step, r):
+            # Blocked while roughly aligned (the heading lattice cuts the corner): turn to the
+            # neighbouring heading on the target's side, whose move is free.
+            action = sim_env.ROTATE_LEFT if err > 0 else sim_env.ROTATE_RIGHT
         else:
-            a = sim_env.ROTATE_LEFT if err > 0 else sim_env.ROTATE_RIGHT
-            th += turn if a == sim_env.ROTATE_LEFT else -turn
+            action = None
+        if action is None:
+            return None
+        if action == sim_env.MOVE_AHEAD:
+            x, z = x + step * math.cos(th), z + step * math.sin(th)
+        else:
+            th += turn if action == sim_env.ROTATE_LEFT else -turn
             th = (th + math.pi) % (2 * math.pi) - math.pi
-            actions.append(a)
+        actions.append(action)
     if not actions or actions[-1] != sim_env.DONE:
         return None
     if not expert.min_steps <= len(actions) <= expert.max_steps:

@@ -288,8 +288,9 @@ def generate_shard(
                     geo = navgrid.geodesic_distance(ctx.grid, pose[:2], goal.goal_xz)
                     if not cfg.sampler.min_geodesic_m <= geo <= cfg.sampler.max_geodesic_m:
                         continue
+                    stop = cfg.expert.object_stop_m if kind == "object" else cfg.expert.stop_m
                     acts = plan_actions(
-                        scene.arrays, ctx.grid, pose, goal.goal_xz, env_cfg, cfg.expert
+                        scene.arrays, ctx.grid, pose, goal.goal_xz, env_cfg, cfg.expert, stop
                     )
                     if acts is None:
                         continue
