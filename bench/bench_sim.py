@@ -8,8 +8,9 @@ Rows: frames/s of ``render_batch`` for B cameras in one generated house padded t
 (N = 32 / 64 / 128; every padded box costs the same as an active one), at 256 x 256 and AI2-THOR's
 default 300 x 300; ``env.step_batch`` (dynamics + rendering) at B = 8; and the numpy reference
 (``spnav_jax.sim.raycast_numpy.render_numpy``, one frame at a time) on the same scene and
-resolution. The ratio column is JAX frames/s over numpy frames/s; "untiled" is the JAX caster
-without frustum culling (``tile=0``, chunks of 32: the PERFORMANCE-NOTES design) at B = 8.
+resolution. frames/s is from the median batch time, "best" from the fastest (the machine is
+shared); "untiled" (best) is the JAX caster without frustum culling (``tile=0``, chunks of 32:
+the PERFORMANCE-NOTES design) at B = 8; ratio is best JAX frames/s over best numpy frames/s.
 """
 
 from __future__ import annotations
@@ -63,9 +64,9 @@ def _poses(scene, b: int, seed: int = 0) -> Pose2D:
     return Pose2D.create(pts[i, 0], pts[i, 1], rng.uniform(-np.pi, np.pi, b))
 
 
-def _time(fn, min_time: float, min_reps: int = 3, warmup: bool = True) -> float:
-    """Seconds per call: the median of repeats after one warm-up call (the machine is shared,
-    so the median, not the best, is what a user would see)."""
+def _time(fn, min_time: float, min_reps: int = 3, warmup: bool = True) -> tuple[float, float]:
+    """Seconds per call (median, best) of repeats after one warm-up call. On a shared machine
+    the median is what a user sees now and the best what the code can do."""
     if warmup:
         jax.block_until_ready(fn())
     times = []
@@ -74,7 +75,7 @@ def _time(fn, min_time: float, min_reps: int = 3, warmup: bool = True) -> float:
         t = time.perf_counter()
         jax.block_until_ready(fn())
         times.append(time.perf_counter() - t)
-    return float(np.median(times))
+    return float(np.median(times)), float(np.min(times))
 
 
 def main() -> None:
@@ -94,29 +95,27 @@ def main() -> None:
         f"{os.cpu_count()} CPUs, devices {jax.devices()}"
     )
     print(
-        f"{'res':>7} {'N':>4} {'B':>3} {'ms/batch':>9} {'frames/s':>9} {'untiled':>8} "
-        f"{'numpy f/s':>9} {'ratio':>7}"
+        f"{'res':>7} {'N':>4} {'B':>3} {'ms/batch':>9} {'frames/s':>9} {'best':>8} "
+        f"{'untiled':>8} {'numpy f/s':>9} {'ratio':>7}"
     )
     for n in box_counts:
         scene, arrays = _scene_with_boxes(n)
         for size in sizes:
             cam = Camera.from_fov(size, size, 90.0, 1.5, 30.0)
-            one = _poses(scene, 1)
-            p0 = jax.tree_util.tree_map(lambda x: x[0], one)
-            t_np = _time(functools.partial(render_numpy, arrays, p0, cam), 0.0, 1, warmup=False)
+            p0 = jax.tree_util.tree_map(lambda x: x[0], _poses(scene, 1))
+            reference = functools.partial(render_numpy, arrays, p0, cam)
+            t_np = _time(reference, 0.0, 2, warmup=False)[1]
             numpy_fps[(n, size)] = 1.0 / t_np
             for b in batches:
                 poses = _poses(scene, b)
-                t = _time(functools.partial(render_batch, arrays, poses, cam), args.min_time)
-                fps = b / t
+                ours = functools.partial(render_batch, arrays, poses, cam)
+                t, t_best = _time(ours, args.min_time)
+                fps, best = b / t, b / t_best
                 # The PERFORMANCE-NOTES baseline: every box for every ray, chunks of 32.
                 untiled = float("nan")
                 if b == 8:
-                    t0 = _time(
-                        functools.partial(render_batch, arrays, poses, cam, tile=0, chunk=32),
-                        args.min_time,
-                    )
-                    untiled = b / t0
+                    baseline = functools.partial(ours, tile=0, chunk=32)
+                    untiled = b / _time(baseline, args.min_time)[1]
                 rows.append(
                     dict(
                         kind="render",
@@ -125,14 +124,15 @@ def main() -> None:
                         batch=b,
                         sec=t,
                         fps=fps,
-                        untiled_fps=untiled,
-                        numpy_fps=numpy_fps[(n, size)],
-                        ratio=fps * t_np,
+                        best_fps=best,
+                        untiled_best_fps=untiled,
+                        numpy_best_fps=1 / t_np,
+                        ratio=best * t_np,
                     )
                 )
                 print(
-                    f"{size:>3}x{size:<3} {n:>4} {b:>3} {1e3 * t:>9.1f} {fps:>9.1f} "
-                    f"{untiled:>8.1f} {1 / t_np:>9.2f} {fps * t_np:>7.1f}"
+                    f"{size:>3}x{size:<3} {n:>4} {b:>3} {1e3 * t:>9.1f} {fps:>9.1f} {best:>8.1f} "
+                    f"{untiled:>8.1f} {1 / t_np:>9.2f} {best * t_np:>7.0f}"
                 )
     # The full step (dynamics + render) at B = 8, 256 x 256, 64 boxes, shared scene.
     scene, arrays = _scene_with_boxes(64)
@@ -140,7 +140,7 @@ def main() -> None:
     b = 8
     state, _ = env.reset_batch(arrays, _poses(scene, b), cfg)
     actions = jnp.asarray(np.random.default_rng(0).integers(0, 3, b), jnp.int32)
-    t = _time(lambda: env.step_batch(arrays, state, actions, cfg), args.min_time)
+    t, t_best = _time(lambda: env.step_batch(arrays, state, actions, cfg), args.min_time)
     t_np = 1.0 / numpy_fps[(64, 256)]
     rows.append(
         dict(
@@ -150,13 +150,14 @@ def main() -> None:
             batch=b,
             sec=t,
             fps=b / t,
-            numpy_fps=1 / t_np,
-            ratio=b / t * t_np,
+            best_fps=b / t_best,
+            numpy_best_fps=1 / t_np,
+            ratio=b / t_best * t_np,
         )
     )
     print(
-        f"step_batch 256x256 N=64 B=8: {1e3 * t:.1f} ms, {b / t:.1f} steps/s, "
-        f"ratio to numpy render {b / t * t_np:.1f}"
+        f"step_batch 256x256 N=64 B=8: {1e3 * t:.1f} ms, {b / t:.1f} steps/s "
+        f"(best {b / t_best:.1f}), best / numpy render {b / t_best * t_np:.0f}"
     )
 
     out = Path(args.out)
@@ -182,10 +183,16 @@ def main() -> None:
                     for x in rows
                     if x["kind"] == "render" and x["res"] == size and x["boxes"] == n
                 ]
-                ax.plot([x["batch"] for x in r], [x["fps"] for x in r], "o-", label=f"N={n}")
+                ax.plot([x["batch"] for x in r], [x["best_fps"] for x in r], "o-", label=f"N={n}")
+                ax.plot(
+                    [x["batch"] for x in r],
+                    [x["fps"] for x in r],
+                    "x--",
+                    color=ax.lines[-1].get_color(),
+                )
                 ax.axhline(numpy_fps[(n, size)], ls=":", color=ax.lines[-1].get_color())
             ax.set_xscale("log", base=2)
-            ax.set_title(f"{size} x {size} (dotted: numpy)")
+            ax.set_title(f"{size} x {size} (o best, x median, dotted numpy)")
             ax.set_xlabel("batch B")
             ax.legend()
         axes[0].set_ylabel("frames / s")

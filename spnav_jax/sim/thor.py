@@ -296,14 +296,18 @@ class ThorEnv:
             self._scene_name = scene
         event = self.controller.reset(scene=self._scene_name)
         self._scene = None
+        pitch = float(self.config.camera.pitch_deg)
+        agent = event.metadata["agent"]
+        if start_pose is None and abs(float(agent.get("cameraHorizon", 0.0)) - pitch) > 1e-3:
+            start_pose = pose_from_event(event)  # stay, but look down by the configured pitch
         if start_pose is not None:
             x, z, t = (float(np.asarray(v)) for v in start_pose)
-            y = event.metadata["agent"]["position"]["y"]
+            y = agent["position"]["y"]
             event = self.controller.step(
                 action="Teleport",
                 position={"x": x, "y": y, "z": z},
                 rotation={"x": 0.0, "y": (90.0 - math.degrees(t)) % 360.0, "z": 0.0},
-                horizon=float(self.config.camera.pitch_deg),
+                horizon=pitch,
                 standing=True,
             )
             if not event.metadata.get("lastActionSuccess", True):

@@ -130,6 +130,7 @@ class _FakeController:
         elif action == "Teleport":
             agent["position"].update(x=kw["position"]["x"], z=kw["position"]["z"])
             agent["rotation"]["y"] = kw["rotation"]["y"]
+            agent["cameraHorizon"] = kw["horizon"]
         return self._answer(action)
 
 
@@ -154,6 +155,12 @@ def test_thor_env_steps_in_our_conventions():
     with pytest.raises(ValueError, match="action"):
         tenv.step(9)
     assert tenv.scene.objects[1]["objectType"] == "RemoteControl"
+    # a camera pitch other than the scene's horizon is applied at reset (the agent stays put)
+    level = env.EnvConfig(camera=Camera.from_fov(W, H, 90.0, 1.5, 0.0))
+    fake = _FakeController()
+    state, _ = thor.ThorEnv("FloorPlan_Fixture", config=level, controller=fake).reset()
+    assert fake.calls[-1][0] == "Teleport" and fake.calls[-1][1]["horizon"] == 0.0
+    assert float(state.pose.x) == pytest.approx(-1.0) and float(state.pose.z) == pytest.approx(1.5)
 
 
 def test_start_failure_says_why_and_how(monkeypatch):
