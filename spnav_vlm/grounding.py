@@ -49,6 +49,17 @@ STOP_WORDS: frozenset[str] = frozenset(
     "a an the this that these those my your our his her their its some any one ones other another "
     "of me us you it there here please thing things object item stuff".split()
 )
+# Words that cannot head an object phrase: a phrase made only of these (and STOP_WORDS) is not
+# worth an embedding lookup ("the closer", "where is empty", "i am thirsty").
+NON_NOUNS: frozenset[str] = frozenset(
+    "closer nearer closest nearest near far farther further farthest furthest left right top "
+    "bottom upper lower middle first second third last next other same big small large little "
+    "i we he she they where what when who how which why is are am was were be been being do does "
+    "did have has had can could would will shall should may might must put place set leave "
+    "charge cook wait go stop stay open close clean get take bring come move stand sit want need "
+    "like thanks thank minute moment bit while way there here now then all just really very "
+    "please also too not no yes ok okay empty free clear open".split()
+)
 _WORD = re.compile(r"[a-z0-9]+")
 
 
@@ -294,6 +305,9 @@ class Grounder:
             factory, self._encoder_factory = self._encoder_factory, None
             self.encoder = factory()
         if self.encoder is None or not allowed:
+            return Grounding(None, 0.0, "none", norm)
+        content = [t for t in tokens if t not in NON_NOUNS and not t.isdigit()]
+        if not content or tokens[0] in ("i", "we"):  # no noun, or a clause ("i am cold")
             return Grounding(None, 0.0, "none", norm)
         best, score = self._embedding(" ".join(tokens), allowed)
         if best is not None and score >= self.threshold:

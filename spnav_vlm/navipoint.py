@@ -1,8 +1,8 @@
-"""NaviPoint: point at a goal phrase in an image with Qwen2.5-VL (inference, prompt, answer parser).
+"""NaviPoint: point at a goal phrase in an image with Qwen2.5-VL (inference, prompt, parser).
 
-The prompt is the dataset's question (``spnav_jax.data.qa``): ``"Point to <goal text>. Answer with a
-list of points [(x, y), ...] in normalised image coordinates."`` in Qwen2.5-VL's chat format with the
-image first. Answers are parsed leniently (:func:`parse_points`).
+The prompt is the dataset's question (``spnav_jax.data.qa``): ``"Point to <goal text>. Answer
+with a list of points [(x, y), ...] in normalised image coordinates."`` in Qwen2.5-VL's chat
+format with the image first. Answers are parsed leniently (:func:`parse_points`).
 
 ``Qwen2_5_VLProcessor`` needs torchvision, which does not work here, so model inputs are built from
 the PIL image processor (``Qwen2VLImageProcessorPil``, no torchvision) and the tokenizer; the single

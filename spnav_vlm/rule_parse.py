@@ -1,10 +1,12 @@
 """The English patterns behind :class:`spnav_vlm.reasoners.RuleReasoner`: pure string functions.
 
-An instruction is split into clauses; in each, a leading *intent* ("wait for me", "bring me", "I
-want to sit on", "put the cup on") is removed, the rest is split at *relation phrases* ("to the
-left of", "on top of", "beside", "close to"...) into a target phrase and a reference phrase, and the target
-phrase is checked for *area nouns* ("open space", "empty spot") and *self-relative adjectives* ("the
-left chair", "the closer one"). Grounding phrases to objectTypes is the caller's job.
+An instruction is split into clauses; in each, a leading *intent* ("wait for me", "bring me",
+"I want to sit on", "put the cup on") is removed, the rest is split at *relation phrases* ("to
+the left of", "on top of", "beside", "close to"...) into a target phrase and a reference
+phrase, and the target phrase is checked for *area nouns* ("open space", "empty spot") and
+*self-relative adjectives* ("the left chair", "the closer one"). A later clause may point back
+to an earlier one ("see the sofa? go to the lamp left of it"). Grounding phrases to objectTypes
+is the caller's job.
 """
 
 from __future__ import annotations
@@ -93,7 +95,8 @@ _GO = (
 )
 _LEAD = r"(?:take|lead|bring|guide|escort|show) (?:me|us) (?:over )?(?:to|towards?)"
 _FIND = (
-    r"(?:(?:i|we) (?:need|want) you|find|locate|look for|look around for|search for|seek out|seek|spot|identify|"
+    r"(?:(?:i|we) (?:need|want) you|find|locate|look for|look around for|search for|seek out|"
+    r"seek|spot|identify|"
     r"point (?:to|at|out)|show me|where is|approach|reach|visit|check out|check on|"
     r"check whether|check that|check if|check|take a look at|have a look at|look at|face|"
     r"go find|go get|go and find|go and get|navigate to|aim for|target|head for|"
@@ -266,8 +269,8 @@ _RELATIONS: tuple[tuple[str, str, int], ...] = (
     ),
     (
         "above",
-        r"(?:(?:right|just|directly) )?\b(?:on (?:the )?top of|atop|above|over(?! there| here)|upon|onto|"
-        r"on the surface of|resting on|sitting on|lying on|standing on|off of|off|on)\b"
+        r"(?:(?:right|just|directly) )?\b(?:on (?:the )?top of|atop|above|over(?! there| here)|"
+        r"upon|onto|on the surface of|resting on|sitting on|lying on|standing on|off of|off|on)\b"
         + _NOT_SIDE,
         4,
     ),

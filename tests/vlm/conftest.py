@@ -1,4 +1,4 @@
-"""Fixtures shared by the spnav_vlm tests: one tiny Qwen2.5-VL and one MiniLM encoder per session."""
+"""Fixtures for the spnav_vlm tests: one tiny Qwen2.5-VL and one MiniLM encoder per session."""
 
 import pytest
 

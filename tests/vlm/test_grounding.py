@@ -1,4 +1,4 @@
-"""Phrase -> objectType grounding: synonyms, supercategories, MiniLM embeddings, synonym-only mode."""
+"""Phrase -> objectType: synonyms, supercategories, MiniLM embeddings, synonym-only mode."""
 
 import pytest
 

@@ -1,4 +1,4 @@
-"""RuleReasoner on the issue's phrasings and the hand-written set; JSON extraction; model reasoners."""
+"""RuleReasoner on the issue's phrasings and hand-written instructions; JSON goals; backends."""
 
 import json
 import logging
