@@ -17,6 +17,7 @@ from spnav_jax.data import generate as G
 from spnav_jax.data import io
 from spnav_jax.data.episodes import load_episodes
 from spnav_jax.data.qa import parse_points
+from spnav_jax.data.vocab import SYNONYMS
 from spnav_jax.geometry import Pose2D
 from spnav_jax.sim import env as E
 from spnav_jax.sim.render import render
@@ -64,9 +65,22 @@ def test_outputs_are_complete_and_consistent(reference):
     assert len(episodes) == CFG.episodes
     assert sum(e.kind == "object" for e in episodes) == CFG.spon_episodes
     assert len({e.episode_id for e in episodes}) == len(episodes)
+    scenes = {s: generate_scene(s).object_by_instance() for s in CFG.scene_seeds()}
     for e in episodes:
         assert 10 <= len(e.expert_actions) <= 30 and e.expert_actions[-1] == E.DONE
         assert (out / e.image).is_file() and e.geodesic_distance > 0
+        # The structured goal names real instances of the scene, and the text names them.
+        objs = scenes[e.scene_seed]
+        assert objs[e.reference_instance]["objectType"] == e.reference_type
+        if e.kind == "object":
+            target = objs[e.target_instance]
+            assert target["objectType"] == e.target_type
+            c = target["axisAlignedBoundingBox"]["center"]
+            assert (e.goal_x, e.goal_z) == (c["x"], c["z"])
+            assert any(w in e.instruction.lower() for w in SYNONYMS[e.target_type])
+        else:
+            assert e.target_instance == -1 and e.target_type is None
+            assert any(w in e.instruction.lower() for w in SYNONYMS[e.reference_type])
     lines = [json.loads(s) for s in (out / "qa.jsonl").read_text().splitlines()]
     assert len(lines) == CFG.qa == io.load_qa(out).num_rows
     assert {ln["kind"] for ln in lines} == {"object", "area"}
