@@ -133,3 +133,28 @@ def test_cli_runs_and_reports_errors(qa_dir, tiny_qwen_dir, tmp_path, capsys):
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["step"] == 1
     rc = main(["--data", str(tmp_path / "nope"), "--model", str(tiny_qwen_dir), "--out", "x"])
     assert rc == 2 and "qa.jsonl" in capsys.readouterr().err
+
+
+def test_reads_the_dataset_writers_conversations(tiny_qwen_dir, tmp_path):
+    """qa.jsonl as spnav_jax.data.qa writes it trains without conversion."""
+    qa = pytest.importorskip("spnav_jax.data.qa")
+    from PIL import Image
+
+    root = tmp_path / "ds"
+    (root / "images").mkdir(parents=True)
+    lines = []
+    for i in range(2):
+        Image.fromarray(np.full((56, 70, 3), 40 * i, np.uint8)).save(root / "images" / f"{i}.png")
+        goal = "the open space left of the sofa"
+        pair = qa.QAPair(
+            f"p{i}", "train", 0, f"images/{i}.png", qa.question_text(goal),
+            ((0.25, 0.5), (0.3, 0.55)), "area", goal, None, "left_of", "Sofa", -1, 3, 0.0, 0.0, 0.0,
+        )  # fmt: skip
+        lines.append(qa.conversation_line(pair))
+    (root / "qa.jsonl").write_text("".join(lines))
+    recs = load_conversations(root)
+    assert recs[0]["answer"] == "[(0.25, 0.50), (0.30, 0.55)]"
+    assert recs[0]["question"].startswith("<image>\nPoint to the open space left of the sofa.")
+    res = train(_cfg(root, tiny_qwen_dir, tmp_path / "o", effective_batch=2, micro_batch=1,
+                     max_steps=1))  # fmt: skip
+    assert res["step"] == 1 and np.isfinite(res["losses"][0])
