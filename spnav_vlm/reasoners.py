@@ -401,7 +401,8 @@ def goal_from_json(
 
 
 class TransformersReasoner:
-    """A local chat model (``AutoModelForCausalLM`` + chat template) prompted for a JSON goal.
+    """A local chat model prompted for a JSON goal (``AutoModelForCausalLM``, or for a VLM such
+    as Qwen2.5-VL ``AutoModelForImageTextToText`` used text-only, plus the chat template).
 
     Args:
       model_path: a local transformers checkpoint directory (LLM with a chat template).
@@ -427,9 +428,13 @@ class TransformersReasoner:
             raise FileNotFoundError(f"reasoner model directory not found: {model_path}")
         self._torch = torch
         self.tokenizer = AutoTokenizer.from_pretrained(str(model_path))
-        self.model = AutoModelForCausalLM.from_pretrained(
-            str(model_path), dtype=resolve_dtype(dtype, device)
-        )
+        dt = resolve_dtype(dtype, device)
+        try:
+            self.model = AutoModelForCausalLM.from_pretrained(str(model_path), dtype=dt)
+        except ValueError:  # a VLM (e.g. Qwen2.5-VL) has no causal-LM class: use it text-only
+            from transformers import AutoModelForImageTextToText
+
+            self.model = AutoModelForImageTextToText.from_pretrained(str(model_path), dtype=dt)
         self.model.to(device).eval()
         self.device = device
         self.max_new_tokens = int(max_new_tokens)

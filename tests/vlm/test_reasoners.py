@@ -192,6 +192,13 @@ def test_transformers_reasoner_on_tiny_chat_model(tmp_path):
         TransformersReasoner(tmp_path / "missing")
 
 
+def test_transformers_reasoner_on_a_vlm_text_only(tiny_qwen_dir):
+    r = TransformersReasoner(tiny_qwen_dir, max_new_tokens=6)
+    assert r.model.config.model_type == "qwen2_5_vl"
+    assert isinstance(r.generate("go to the sofa", None), str)
+    assert isinstance(r("go to the sofa"), GoalDescription)
+
+
 # ---------------------------------------------------------------------------------------------
 # OpenAI-compatible endpoint on loopback
 # ---------------------------------------------------------------------------------------------
