@@ -240,14 +240,27 @@ def mismatch(a_lo, a_ex, b_lo, b_ex) -> dict:
 
 
 def interleaved(fns: dict, reps: int) -> dict:
-    """Median seconds per call of each fn, calling them in turn ``reps`` times."""
-    times = {k: [] for k in fns}
+    """Seconds per call of each fn, calling them in turn ``reps`` times.
+
+    Returns per fn the median and minimum wall time and the median process CPU time (all
+    threads). On a shared machine the wall time includes waiting for a core; CPU time does not.
+    """
+    wall = {k: [] for k in fns}
+    cpu = {k: [] for k in fns}
     for _ in range(reps):
         for k, fn in fns.items():
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             fn()
-            times[k].append(time.perf_counter() - t0)
-    return {k: float(np.median(v)) for k, v in times.items()}
+            wall[k].append(time.perf_counter() - t0)
+            cpu[k].append(time.process_time() - c0)
+    return {
+        k: {
+            "wall": float(np.median(wall[k])),
+            "wall_min": float(np.min(wall[k])),
+            "cpu": float(np.median(cpu[k])),
+        }
+        for k in fns
+    }
 
 
 def run_case(b: int, width: int, height: int, reps: int, seed: int) -> dict:
@@ -289,13 +302,21 @@ def run_case(b: int, width: int, height: int, reps: int, seed: int) -> dict:
         },
         reps,
     )
-    per_frame_ms = {k: 1e3 * v / b for k, v in times.items()}
+    per_frame_ms = {k: 1e3 * v["wall"] / b for k, v in times.items()}
+    min_ms = {k: 1e3 * v["wall_min"] / b for k, v in times.items()}
+    cpu_ms = {k: 1e3 * v["cpu"] / b for k, v in times.items()}
     return {
         "B": b,
         "image": f"{width}x{height}",
         "per_frame_ms": per_frame_ms,
+        "per_frame_ms_min": min_ms,
+        "per_frame_cpu_ms": cpu_ms,
         "numpy_over_ours": per_frame_ms["numpy"] / per_frame_ms["ours"],
         "torch_over_ours": per_frame_ms["torch"] / per_frame_ms["ours"],
+        "numpy_over_ours_min": min_ms["numpy"] / min_ms["ours"],
+        "torch_over_ours_min": min_ms["torch"] / min_ms["ours"],
+        "numpy_over_ours_cpu": cpu_ms["numpy"] / cpu_ms["ours"],
+        "torch_over_ours_cpu": cpu_ms["torch"] / cpu_ms["ours"],
         "torch_voxel_window": torch_fuse.win,
         "agreement": check,
     }
@@ -350,7 +371,7 @@ def stages(b: int, width: int, height: int, reps: int, seed: int) -> dict:
         },
         reps,
     )
-    per_frame_ms = {k: 1e3 * v / b for k, v in t.items()}
+    per_frame_ms = {k: 1e3 * v["wall_min"] / b for k, v in t.items()}
     # Bytes each frame must move at least: log-odds f32 read + write, explored bool read +
     # write, the uint8 frame written (zeros), scattered into and read, depth read, the
     # per-pixel int32 index + uint8 code written and read back by the scatter.
@@ -380,37 +401,39 @@ def main(argv=None) -> int:
     torch.manual_seed(0)
 
     results = []
+    print("per-frame ms: median wall (min wall) [median CPU, all threads]; ratios reference/ours")
     print(
-        f"{'B':>3} {'image':>8} | {'ours ms':>8} {'numpy ms':>9} {'torch ms':>9} | "
-        f"{'np/ours':>8} {'torch/ours':>10} | cells >1 off (np, torch)"
+        f"{'B':>3} {'image':>8} | {'ours':>22} {'numpy':>22} {'torch':>24} | "
+        f"{'np/ours':>16} {'torch/ours':>17} | >1 cell off"
     )
     for width, height in ((256, 256), (160, 120)):
         for b in batches:
             r = run_case(b, width, height, reps, seed=100 + b)
             results.append(r)
-            f, a = r["per_frame_ms"], r["agreement"]
+            f, fm, fc = r["per_frame_ms"], r["per_frame_ms_min"], r["per_frame_cpu_ms"]
+            a = r["agreement"]
             off_np = sum(v["beyond_one_cell"] for v in a["ours_vs_numpy"].values())
             off_t = sum(v["beyond_one_cell"] for v in a["ours_vs_torch"].values())
+            cols = " ".join(f"{f[k]:7.3f} ({fm[k]:6.3f}) [{fc[k]:6.3f}]" for k in ("ours", "numpy"))
+            cols += f" {f['torch']:8.2f} ({fm['torch']:6.2f}) [{fc['torch']:6.2f}]"
             print(
-                f"{b:>3} {r['image']:>8} | {f['ours']:8.3f} {f['numpy']:9.3f} {f['torch']:9.3f} "
-                f"| {r['numpy_over_ours']:7.1f}x {r['torch_over_ours']:9.1f}x | {off_np}, {off_t}"
+                f"{b:>3} {r['image']:>8} | {cols} | {r['numpy_over_ours']:5.1f}x "
+                f"[{r['numpy_over_ours_cpu']:5.1f}x] {r['torch_over_ours']:6.1f}x "
+                f"[{r['torch_over_ours_cpu']:5.1f}x] | {off_np}, {off_t}"
             )
             if off_np or off_t:
                 print("   MISMATCH beyond one cell:", json.dumps(a))
-    print(
-        "   (per-frame medians; cells differing at all:",
-        ", ".join(
-            f"{r['B']}/{r['image']}: "
-            f"{sum(v['differ'] for v in r['agreement']['ours_vs_numpy'].values())}/"
-            f"{sum(v['differ'] for v in r['agreement']['ours_vs_torch'].values())}"
-            for r in results
-        ),
-        ")",
+    differ = ", ".join(
+        f"{r['B']}/{r['image']}: "
+        f"{sum(v['differ'] for v in r['agreement']['ours_vs_numpy'].values())}/"
+        f"{sum(v['differ'] for v in r['agreement']['ours_vs_torch'].values())}"
+        for r in results
     )
+    print(f"   cells differing at all (numpy/torch, of B x 2 x 230400): {differ}")
 
     b_stage = batches[-1]
     st = stages(b_stage, 256, 256, reps, seed=7)
-    print(f"\nwhat limits ours (B = {b_stage}, 256 x 256, per frame):")
+    print(f"\nwhat limits ours (B = {b_stage}, 256 x 256, per frame, min wall):")
     for k, v in st["per_frame_ms"].items():
         print(f"  {k:18s} {v:7.3f} ms")
     bw = st["copy_bandwidth_GBps"]

@@ -408,6 +408,21 @@ def test_vmap_fuse_and_fuse_batch_equal_a_loop(small_config, small_camera):
         assert out.log_odds.dtype == jnp.float32 and out.explored.dtype == jnp.bool_
 
 
+def test_fuse_and_fuse_batch_inside_an_outer_jit(small_config, small_camera):
+    # The runner calls fuse_batch inside its own jitted step: the boundary checks must accept
+    # tracers, and the result must equal the eager call.
+    cfg, cam = small_config, small_camera
+    states, depths, poses = batch_inputs(cfg, cam, 3, seed=2)
+    eager = mapping.fuse_batch(jax.tree.map(jnp.copy, states), depths, poses, cam, cfg)
+    traced = jax.jit(lambda m, d, p: mapping.fuse_batch(m, d, p, cam, cfg))(states, depths, poses)
+    one = jax.jit(lambda m, d, p: mapping.fuse(m, d, p, cam, cfg))(
+        jax.tree.map(lambda a: a[1], states), depths[1], jax.tree.map(lambda a: a[1], poses)
+    )
+    np.testing.assert_array_equal(np.asarray(traced.log_odds), np.asarray(eager.log_odds))
+    np.testing.assert_array_equal(np.asarray(traced.explored), np.asarray(eager.explored))
+    np.testing.assert_array_equal(np.asarray(one.log_odds), np.asarray(eager.log_odds[1]))
+
+
 def test_fuse_batch_with_per_episode_cameras(small_config):
     cfg = small_config
     pitches = [0.0, 20.0, 35.0]
