@@ -29,22 +29,28 @@ from tests.eikonal_maps import indoor_map  # noqa: E402
 CELL = 0.05
 
 
-def best_of(fn, reps: int) -> float:
-    """Minimum wall time of ``reps`` calls (the machine is shared: the minimum is the signal)."""
-    times = []
+def best_of(fns: dict, reps: int) -> dict:
+    """Minimum wall time of each callable over ``reps`` rounds, the candidates interleaved in
+    every round so that load from other jobs on a shared machine hits them alike."""
+    times = {k: [] for k in fns}
     for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            times[k].append(time.perf_counter() - t0)
+    return {k: min(v) for k, v in times.items()}
 
 
 def skfmm_loop(trav, goal, order):
-    return [eikonal.distance_skfmm(t, g, CELL, order=order) for t, g in zip(trav, goal, strict=True)]
+    return [
+        eikonal.distance_skfmm(t, g, CELL, order=order) for t, g in zip(trav, goal, strict=True)
+    ]
 
 
-def ours(trav, goal):
-    return eikonal.distance(trav, goal, CELL, backend="sweep").block_until_ready()
+def ours(trav, goal, num_threads=None):
+    return eikonal.distance(
+        trav, goal, CELL, backend="sweep", num_threads=num_threads
+    ).block_until_ready()
 
 
 def maps(size: int, n: int, seed0: int = 0):
@@ -65,7 +71,7 @@ def accuracy(trav, goal):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--reps", type=int, default=3)
+    ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--quick", action="store_true", help="B=8 and sizes up to 480 only")
     ap.add_argument("--out", default=str(ROOT / "bench"))
     args = ap.parse_args(argv)
@@ -81,26 +87,49 @@ def main(argv=None) -> int:
     rows = []
     for b in (1, batch):
         t, g = trav[:b], goal[:b]
-        t_ours = best_of(lambda t=t, g=g: ours(t, g), args.reps)
-        t_o1 = best_of(lambda t=t, g=g: skfmm_loop(t, g, 1), args.reps)
-        t_o2 = best_of(lambda t=t, g=g: skfmm_loop(t, g, 2), max(1, args.reps - 1))
-        rows.append((b, t_ours, t_o1, t_o2))
-    print(f"\n{'B':>3} {'ours s':>9} {'skfmm o1 s':>11} {'skfmm o2 s':>11} {'o1/ours':>8} {'o2/ours':>8}")
-    for b, a, o1, o2 in rows:
-        print(f"{b:>3} {a:9.4f} {o1:11.4f} {o2:11.4f} {o1 / a:8.2f} {o2 / a:8.2f}")
+        r = best_of(
+            {
+                "ours": lambda t=t, g=g: ours(t, g),
+                "one": lambda t=t, g=g: ours(t, g, num_threads=1),
+                "o1": lambda t=t, g=g: skfmm_loop(t, g, 1),
+                "o2": lambda t=t, g=g: skfmm_loop(t, g, 2),
+            },
+            args.reps,
+        )
+        rows.append((b, r["ours"], r["o1"], r["o2"], r["one"]))
+    print(
+        f"\n{'B':>3} {'ours s':>9} {'1 thread s':>11} {'skfmm o1 s':>11} {'skfmm o2 s':>11} "
+        f"{'o1/ours':>8} {'o2/ours':>8} {'o1/1thr':>8}"
+    )
+    for b, a, o1, o2, one in rows:
+        print(
+            f"{b:>3} {a:9.4f} {one:11.4f} {o1:11.4f} {o2:11.4f} {o1 / a:8.2f} {o2 / a:8.2f} "
+            f"{o1 / one:8.2f}"
+        )
 
     sizes = (120, 240, 480) if args.quick else (120, 240, 480, 960)
     scale = []
-    print(f"\n{'size':>5} {'ours ms/map':>12} {'ours B=8 ms/map':>16} {'skfmm o1 ms':>12} {'ratio B=8':>10}")
+    print(
+        f"\n{'size':>5} {'ours ms/map':>12} {'ours B=8 ms/map':>16} {'skfmm o1 ms':>12} "
+        f"{'ratio B=8':>10}"
+    )
     for size in sizes:
         st, sg = maps(size, 8, seed0=100)
         ours(st[:1], sg[:1])
         reps = args.reps if size <= 480 else 1
-        one = best_of(lambda st=st, sg=sg: ours(st[:1], sg[:1]), reps)
-        eight = best_of(lambda st=st, sg=sg: ours(st, sg), reps) / 8
-        ref = best_of(lambda st=st, sg=sg: skfmm_loop(st, sg, 1), reps) / 8
+        r = best_of(
+            {
+                "one": lambda st=st, sg=sg: ours(st[:1], sg[:1]),
+                "eight": lambda st=st, sg=sg: ours(st, sg),
+                "ref": lambda st=st, sg=sg: skfmm_loop(st, sg, 1),
+            },
+            reps,
+        )
+        one, eight, ref = r["one"], r["eight"] / 8, r["ref"] / 8
         scale.append((size, one, eight, ref))
-        print(f"{size:>5} {one * 1e3:12.2f} {eight * 1e3:16.2f} {ref * 1e3:12.2f} {ref / eight:10.2f}")
+        print(
+            f"{size:>5} {one * 1e3:12.2f} {eight * 1e3:16.2f} {ref * 1e3:12.2f} {ref / eight:10.2f}"
+        )
 
     import matplotlib
 
@@ -120,7 +149,10 @@ def main(argv=None) -> int:
     fig.tight_layout()
     fig.savefig(out / "eikonal_scaling.png", dpi=120)
     results = {
-        "batch": [dict(B=b, ours_s=a, skfmm_o1_s=o1, skfmm_o2_s=o2) for b, a, o1, o2 in rows],
+        "batch": [
+            dict(B=b, ours_s=a, ours_1thread_s=one, skfmm_o1_s=o1, skfmm_o2_s=o2)
+            for b, a, o1, o2, one in rows
+        ],
         "scaling": [dict(size=z, one=a, per_map_b8=e, skfmm_o1=r) for z, a, e, r in scale],
         "accuracy": dict(reachable_identical=same, max_abs_err_m=err),
     }

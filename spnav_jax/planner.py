@@ -29,6 +29,7 @@ One step, for one episode (vmap / lax.map it for a batch, see :func:`plan_batch`
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import NamedTuple
 
@@ -459,8 +460,9 @@ def plan_step(
     reached = euclid <= config.stop_radius_m
     unreachable = ~jnp.isfinite(here)
     nearest = ~goal_free & ~descends & ~unreachable
+    valid = jnp.asarray(goal.valid, jnp.bool_)
     status = jnp.select(
-        [~goal.valid, reached, unreachable, nearest],
+        [~valid, reached, unreachable, nearest],
         [STATUS_INVALID_GOAL, STATUS_REACHED, STATUS_UNREACHABLE, STATUS_REACHED_NEAREST],
         STATUS_MOVING,
     ).astype(jnp.int32)
@@ -489,14 +491,19 @@ plan_step_jit = jax.jit(plan_step, static_argnames=("config",))
 """``plan_step`` compiled once per config (and shapes): use it in a Python step loop."""
 
 
-def _plan_batch(planner_states, map_states, poses, goals, config):
+@functools.partial(jax.jit, static_argnames=("config",))
+def plan_batch(
+    planner_states: PlannerState,
+    map_states: mapping.MapState,
+    poses: Pose2D,
+    goals: GoalPoint,
+    config: PlannerConfig,
+) -> tuple[jax.Array, PlannerState, PlanInfo]:
+    """:func:`plan_step` for B episodes (every leaf with a leading ``[B]`` axis), one jit.
+
+    Runs as a ``lax.map`` over the episodes: the eikonal solve has data-dependent loops, and on
+    a CPU mapping them one episode at a time measured faster than ``vmap`` (bench/README.md).
+    Returns ``(actions[B], planner_states, infos)``. Inside your own jit, ``jax.vmap(plan_step)``
+    gives the same results.
+    """
     return jax.lax.map(lambda a: plan_step(*a, config), (planner_states, map_states, poses, goals))
-
-
-plan_batch = jax.jit(_plan_batch, static_argnames=("config",))
-"""``plan_step`` for B episodes (leaves with a leading [B] axis), as a ``lax.map`` in one jit.
-
-``lax.map`` rather than ``vmap``: the eikonal solve has data-dependent loops, which vmap would
-run for the slowest episode with every row access turned into a gather (measured in
-bench/README.md). Returns ``(actions[B], planner_states, infos)``.
-"""
