@@ -81,11 +81,19 @@ def test_unparseable_gives_no_goal(rule, junk):
     assert g.status == "no_goal" and g.confidence == 0.0
 
 
+_WORDS = st.sampled_from(
+    "go to the left of right sofa it one closer wait put on in there is a mug , . ; and then by "
+    "near behind space area farther bring me i want sit".split()
+)
+
+
 @settings(max_examples=25, deadline=None)
-@given(st.text(max_size=120))
+@given(st.one_of(st.text(max_size=120), st.lists(_WORDS, max_size=14).map(" ".join)))
 def test_any_text_gives_a_goal_description(text):
-    g = RuleReasoner()(text)
+    # the parser itself, not __call__, whose catch-all would hide a bug
+    g = RuleReasoner()._parse(text, None)
     assert isinstance(g, GoalDescription) and 0.0 <= g.confidence <= 1.0
+    assert g.status == "no_goal" or g.target is not None or g.kind == "area"
 
 
 def test_protocol():
