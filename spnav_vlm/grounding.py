@@ -288,15 +288,6 @@ class Grounder:
             break  # the head noun names an absent type: let the supercategory / embedding decide
         sing = [singular(t) for t in tokens]
         sup = self._supercategory(sing, allowed)
-        if sup is None and spans:
-            # "table" when only a CoffeeTable is present: the supercategory of the named type
-            named = spans[0][2][0]
-            for members in SUPERCATEGORIES.values():
-                if named in members:
-                    present = [m for m in members if m in allowed]
-                    if present:
-                        sup = present[0]
-                        break
         if sup is not None:
             return Grounding(sup, 0.9, "supercategory", norm)
         if not use_embeddings:
