@@ -137,3 +137,17 @@ def test_pointer_on_tiny_model_returns_point_results(tiny_qwen_dir):
         np.testing.assert_allclose(single.points_uv, res[1].points_uv, atol=1e-4)
     with pytest.raises(ValueError, match="RGB image"):
         ptr(np.zeros((4, 4)), goals[1])
+
+
+def test_batched_generation_equals_one_at_a_time(tiny_qwen_dir):
+    """Left padding, attention mask and 3-D rotary positions line up across image sizes."""
+    from spnav_vlm.navipoint import NaviPointPointer
+
+    ptr = NaviPointPointer(tiny_qwen_dir, max_new_tokens=10)
+    rng = np.random.default_rng(1)
+    shapes = [(48, 64), (100, 120), (56, 56)]  # 4, 12 and 4 image tokens: uneven padding
+    imgs = [rng.integers(0, 255, (*s, 3), np.uint8) for s in shapes]
+    qs = [question_text(t) for t in ("the open space left of the sofa", "the mug", "a")]
+    batched = ptr.generate(imgs, qs)
+    single = [ptr.generate([im], [q])[0] for im, q in zip(imgs, qs, strict=True)]
+    assert batched == single
