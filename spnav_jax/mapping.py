@@ -9,6 +9,11 @@ subtract evidence, a cell seen occupied once and free many times ends free (unli
 Outside the map: points whose cell falls outside ``[0, size)`` are dropped, never wrapped. A pose
 outside the map is allowed: only the points that land inside the map are fused (possibly none,
 leaving the state unchanged).
+
+``fuse`` handles one episode (vmap it, or call it inside your own jit); ``fuse_batch`` is the
+batched fast path: one jit over ``[B, ...]`` with donated state buffers (an in-place update).
+Both check shapes and dtypes at the Python boundary and cast leaves to float32 there, so calls
+with the same shapes never recompile.
 """
 
 from __future__ import annotations
