@@ -233,6 +233,7 @@ def generate_shard(
     rays = np.asarray(pixel_rays(cam))
     scene = generate_scene(spec.scene_seed)
     ctx = scene_context(scene, env_cfg.agent_radius_m)
+    host_arrays = jax.tree_util.tree_map(np.asarray, scene.arrays)  # for the numpy expert
     rng = np.random.default_rng([cfg.seed, spec.scene_seed])
     quota = {"object": spec.n_object, "area": spec.n_area}
     kept: dict[str, list[tuple[int, object, ins.Instruction, tuple, list[int], float]]] = {
@@ -290,7 +291,7 @@ def generate_shard(
                         continue
                     stop = cfg.expert.object_stop_m if kind == "object" else cfg.expert.stop_m
                     acts = plan_actions(
-                        scene.arrays, ctx.grid, pose, goal.goal_xz, env_cfg, cfg.expert, stop
+                        host_arrays, ctx.grid, pose, goal.goal_xz, env_cfg, cfg.expert, stop
                     )
                     if acts is None:
                         continue
