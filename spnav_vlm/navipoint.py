@@ -345,6 +345,12 @@ class NaviPointPointer:
 
     def generate(self, images: Sequence[np.ndarray], questions: Sequence[str]) -> list[str]:
         """Raw answers (greedy decoding) for B images and questions."""
+        return self._generate(images, questions)[0]
+
+    def _generate(
+        self, images: Sequence[np.ndarray], questions: Sequence[str]
+    ) -> tuple[list[str], list[tuple[int, int]]]:
+        """(answers, the resized (w, h) each image was seen at)."""
         torch = self._torch
         inputs = build_inputs(
             self.tokenizer, self.image_processor, images, questions, None, self.system
@@ -359,8 +365,8 @@ class NaviPointPointer:
                 pad_token_id=self.tokenizer.pad_token_id,
             )
         new = out[:, x.input_ids.shape[1] :]
-        self._last_pixel_sizes = inputs.pixel_sizes
-        return [self.tokenizer.decode(row, skip_special_tokens=True) for row in new]
+        texts = [self.tokenizer.decode(row, skip_special_tokens=True) for row in new]
+        return texts, list(inputs.pixel_sizes or [])
 
     def point_batch(
         self, images: Sequence[np.ndarray], goals: Sequence[GoalDescription | str]
@@ -380,8 +386,7 @@ class NaviPointPointer:
             chunk = todo[start : start + self.batch_size]
             imgs = [_as_rgb(images[i]) for i, _ in chunk]
             try:
-                answers = self.generate(imgs, [q for _, q in chunk])
-                sizes = self._last_pixel_sizes
+                answers, sizes = self._generate(imgs, [q for _, q in chunk])
             except (RuntimeError, ValueError):
                 log.exception("NaviPoint generation failed")
                 for i, _ in chunk:

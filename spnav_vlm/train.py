@@ -16,7 +16,9 @@ tokens of one effective batch. AdamW at 1e-5 with an effective batch of 32 by gr
 
 Checkpoints are ``OUT/checkpoint-<step>/`` (``save_pretrained`` model, tokenizer and image
 processor, plus ``optimizer.pt`` and ``trainer_state.json``); ``--resume`` continues from the latest
-one with the same data order; the last one is also copied to ``OUT/final/``.
+one with the same data order; the last one is also copied to ``OUT/final/``. An epoch is
+``len(data) // effective_batch`` optimizer steps (the remainder waits for the next epoch's
+shuffle); a dataset smaller than one effective batch is cycled.
 """
 
 from __future__ import annotations
