@@ -8,9 +8,11 @@ Rows: frames/s of ``render_batch`` for B cameras in one generated house padded t
 (N = 32 / 64 / 128; every padded box costs the same as an active one), at 256 x 256 and AI2-THOR's
 default 300 x 300; ``env.step_batch`` (dynamics + rendering) at B = 8; and the numpy reference
 (``spnav_jax.sim.raycast_numpy.render_numpy``, one frame at a time) on the same scene and
-resolution. frames/s is from the median batch time, "best" from the fastest (the machine is
-shared); "untiled" (best) is the JAX caster without frustum culling (``tile=0``, chunks of 32:
-the PERFORMANCE-NOTES design) at B = 8; ratio is best JAX frames/s over best numpy frames/s.
+resolution. "f/s wall" is from the median batch wall time, "best" from the fastest, "f/s CPU"
+from the median process CPU time (the machine is shared: CPU time is not charged while other
+jobs hold the cores); "untiled" (CPU) is the JAX caster without frustum culling (``tile=0``,
+chunks of 32: the PERFORMANCE-NOTES design) at B = 8; "numpy" is the reference's CPU frames/s
+and ratio is JAX CPU frames/s over numpy CPU frames/s.
 """
 
 from __future__ import annotations
@@ -64,18 +66,22 @@ def _poses(scene, b: int, seed: int = 0) -> Pose2D:
     return Pose2D.create(pts[i, 0], pts[i, 1], rng.uniform(-np.pi, np.pi, b))
 
 
-def _time(fn, min_time: float, min_reps: int = 3, warmup: bool = True) -> tuple[float, float]:
-    """Seconds per call (median, best) of repeats after one warm-up call. On a shared machine
-    the median is what a user sees now and the best what the code can do."""
+def _time(fn, min_time: float, min_reps: int = 3, warmup: bool = True) -> tuple[float, ...]:
+    """Seconds per call after one warm-up call: (median wall, best wall, median process CPU).
+
+    On a shared machine the wall median is what a user sees now, the best what the code can do;
+    CPU time (all threads of this process) is not charged while other jobs hold the cores.
+    """
     if warmup:
         jax.block_until_ready(fn())
-    times = []
+    walls, cpus = [], []
     t_start = time.perf_counter()
-    while len(times) < min_reps or time.perf_counter() - t_start < min_time:
-        t = time.perf_counter()
+    while len(walls) < min_reps or time.perf_counter() - t_start < min_time:
+        t, c = time.perf_counter(), time.process_time()
         jax.block_until_ready(fn())
-        times.append(time.perf_counter() - t)
-    return float(np.median(times)), float(np.min(times))
+        walls.append(time.perf_counter() - t)
+        cpus.append(time.process_time() - c)
+    return float(np.median(walls)), float(np.min(walls)), float(np.median(cpus))
 
 
 def main() -> None:
@@ -95,8 +101,8 @@ def main() -> None:
         f"{os.cpu_count()} CPUs, devices {jax.devices()}"
     )
     print(
-        f"{'res':>7} {'N':>4} {'B':>3} {'ms/batch':>9} {'frames/s':>9} {'best':>8} "
-        f"{'untiled':>8} {'numpy f/s':>9} {'ratio':>7}"
+        f"{'res':>7} {'N':>4} {'B':>3} {'ms/batch':>9} {'f/s wall':>9} {'best':>7} {'f/s CPU':>8} "
+        f"{'untiled':>8} {'numpy':>6} {'ratio':>6}"
     )
     for n in box_counts:
         scene, arrays = _scene_with_boxes(n)
@@ -104,18 +110,18 @@ def main() -> None:
             cam = Camera.from_fov(size, size, 90.0, 1.5, 30.0)
             p0 = jax.tree_util.tree_map(lambda x: x[0], _poses(scene, 1))
             reference = functools.partial(render_numpy, arrays, p0, cam)
-            t_np = _time(reference, 0.0, 2, warmup=False)[1]
+            t_np = _time(reference, 0.0, 2, warmup=False)[2]
             numpy_fps[(n, size)] = 1.0 / t_np
             for b in batches:
                 poses = _poses(scene, b)
                 ours = functools.partial(render_batch, arrays, poses, cam)
-                t, t_best = _time(ours, args.min_time)
-                fps, best = b / t, b / t_best
+                t, t_best, t_cpu = _time(ours, args.min_time)
+                fps, best, cpu_fps = b / t, b / t_best, b / t_cpu
                 # The PERFORMANCE-NOTES baseline: every box for every ray, chunks of 32.
                 untiled = float("nan")
                 if b == 8:
                     baseline = functools.partial(ours, tile=0, chunk=32)
-                    untiled = b / _time(baseline, args.min_time)[1]
+                    untiled = b / _time(baseline, args.min_time)[2]
                 rows.append(
                     dict(
                         kind="render",
@@ -125,14 +131,15 @@ def main() -> None:
                         sec=t,
                         fps=fps,
                         best_fps=best,
-                        untiled_best_fps=untiled,
-                        numpy_best_fps=1 / t_np,
-                        ratio=best * t_np,
+                        cpu_fps=cpu_fps,
+                        untiled_cpu_fps=untiled,
+                        numpy_cpu_fps=1 / t_np,
+                        ratio_cpu=cpu_fps * t_np,
                     )
                 )
                 print(
-                    f"{size:>3}x{size:<3} {n:>4} {b:>3} {1e3 * t:>9.1f} {fps:>9.1f} {best:>8.1f} "
-                    f"{untiled:>8.1f} {1 / t_np:>9.2f} {best * t_np:>7.0f}"
+                    f"{size:>3}x{size:<3} {n:>4} {b:>3} {1e3 * t:>9.1f} {fps:>9.1f} {best:>7.1f} "
+                    f"{cpu_fps:>8.1f} {untiled:>8.1f} {1 / t_np:>6.2f} {cpu_fps * t_np:>6.0f}"
                 )
     # The full step (dynamics + render) at B = 8, 256 x 256, 64 boxes, shared scene.
     scene, arrays = _scene_with_boxes(64)
@@ -140,7 +147,7 @@ def main() -> None:
     b = 8
     state, _ = env.reset_batch(arrays, _poses(scene, b), cfg)
     actions = jnp.asarray(np.random.default_rng(0).integers(0, 3, b), jnp.int32)
-    t, t_best = _time(lambda: env.step_batch(arrays, state, actions, cfg), args.min_time)
+    t, t_best, t_cpu = _time(lambda: env.step_batch(arrays, state, actions, cfg), args.min_time)
     t_np = 1.0 / numpy_fps[(64, 256)]
     rows.append(
         dict(
@@ -151,13 +158,15 @@ def main() -> None:
             sec=t,
             fps=b / t,
             best_fps=b / t_best,
-            numpy_best_fps=1 / t_np,
-            ratio=b / t_best * t_np,
+            cpu_fps=b / t_cpu,
+            numpy_cpu_fps=1 / t_np,
+            ratio_cpu=b / t_cpu * t_np,
         )
     )
     print(
-        f"step_batch 256x256 N=64 B=8: {1e3 * t:.1f} ms, {b / t:.1f} steps/s "
-        f"(best {b / t_best:.1f}), best / numpy render {b / t_best * t_np:.0f}"
+        f"step_batch 256x256 N=64 B=8: {1e3 * t:.1f} ms, {b / t:.1f} steps/s wall "
+        f"(best {b / t_best:.1f}), {b / t_cpu:.1f} steps/s CPU, CPU ratio to the numpy render "
+        f"{b / t_cpu * t_np:.0f}"
     )
 
     out = Path(args.out)
@@ -183,7 +192,7 @@ def main() -> None:
                     for x in rows
                     if x["kind"] == "render" and x["res"] == size and x["boxes"] == n
                 ]
-                ax.plot([x["batch"] for x in r], [x["best_fps"] for x in r], "o-", label=f"N={n}")
+                ax.plot([x["batch"] for x in r], [x["cpu_fps"] for x in r], "o-", label=f"N={n}")
                 ax.plot(
                     [x["batch"] for x in r],
                     [x["fps"] for x in r],
@@ -192,7 +201,7 @@ def main() -> None:
                 )
                 ax.axhline(numpy_fps[(n, size)], ls=":", color=ax.lines[-1].get_color())
             ax.set_xscale("log", base=2)
-            ax.set_title(f"{size} x {size} (o best, x median, dotted numpy)")
+            ax.set_title(f"{size} x {size} (o CPU time, x wall median, dotted numpy)")
             ax.set_xlabel("batch B")
             ax.legend()
         axes[0].set_ylabel("frames / s")
