@@ -9,8 +9,8 @@ masked, goal cells fixed at 0): for a cell with smaller neighbour values ``a`` (
     T = (a + b + sqrt(2 - (a - b)^2)) / 2               otherwise,
 
 iterated to its fixed point. The solve runs in cell units (so straight runs add exactly 1) and
-is scaled by ``cell_size`` at the end, which keeps float32 within ~3e-5 m of scikit-fmm's float64
-on 24 m room maps.
+is scaled by ``cell_size`` at the end: float32 then stays within ~1e-5 to 1.3e-4 m of
+scikit-fmm's float64 on 24 m room maps (round-off grows with the path length).
 
 Backends (``backend=``):
   * ``"sweep"``: parallel fast sweeping (Detrixhe, Gibou & Min 2013). The grid is stored skewed
