@@ -246,7 +246,7 @@ class RuleReasoner:
                 text = "on " + text
             text = "the free space " + text
         if kind == "object" and previous is not None and refers_to_one and target is not None:
-            text = re.sub(r"^(?:the )?ones?\b", f"the {target_phrase_word(previous)}", text)
+            text = re.sub(r"^(?:the )?ones?\b", f"the {_target_noun(previous)}", text)
         text = re.sub(r"\s+", " ", text).strip()
         return GoalDescription(
             kind=kind,
@@ -258,7 +258,7 @@ class RuleReasoner:
         )
 
 
-def target_phrase_word(goal: GoalDescription) -> str:
+def _target_noun(goal: GoalDescription) -> str:
     """A plain noun for a goal's target ("coffee table" for CoffeeTable)."""
     from spnav_vlm.grounding import type_labels
 
