@@ -33,7 +33,8 @@ need nothing special.
 
 Batches: :func:`distance` accepts any leading batch dimensions. On the CPU the maps are split
 over Python threads (one per core by default), each running the jitted single-map solver on its
-share: XLA releases the GIL while it runs, scikit-fmm does not. Inside your own ``jit``, call
+share: XLA releases the GIL while it runs, scikit-fmm does not. ``"jacobi"`` off the CPU solves
+the whole batch in one vmapped call. Inside your own ``jit``, call
 :func:`distance_sweep` / :func:`distance_jacobi`; under ``jax.vmap`` the sweep solver runs the
 batch as a ``lax.map`` (vmapping its data-dependent loops would turn every row access into a
 gather).
@@ -41,6 +42,7 @@ gather).
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import os
@@ -364,6 +366,12 @@ _distance_sweep_jit = jax.jit(distance_sweep, static_argnames=("max_iters", "ret
 _distance_jacobi_jit = jax.jit(distance_jacobi, static_argnames=("max_iters", "return_info"))
 
 
+@functools.partial(jax.jit, static_argnames=("max_iters",))
+def _distance_jacobi_batch_jit(trav, goal, cell_size, max_iters=None):
+    # One fully parallel call for the whole batch: the accelerator path.
+    return jax.vmap(lambda t, g: distance_jacobi(t, g, cell_size, max_iters, True))(trav, goal)
+
+
 def distance_skfmm(traversable: np.ndarray, goal: np.ndarray, cell_size: float, order: int = 1):
     """scikit-fmm in the ObjectNav convention for one map: float64 ``[H, W]``, +inf unreachable.
 
@@ -453,12 +461,20 @@ def distance(
 
     fn = _distance_sweep_jit if backend == "sweep" else _distance_jacobi_jit
     mi = None if max_iters is None else int(max_iters)
+    on_cpu = jax.default_backend() == "cpu"
+    if backend == "jacobi" and not on_cpu:
+        dist, info = _distance_jacobi_batch_jit(flat_t, flat_g, cell_size, max_iters=mi)
+        dist = dist.reshape(trav.shape)
+        info = DistanceInfo(info.converged.reshape(lead), info.iterations.reshape(lead))
+        if not bool(jnp.all(info.converged)):
+            logger.warning("eikonal jacobi solve hit max_iters=%s before converging", max_iters)
+        return (dist, info) if return_info else dist
 
     def solve_range(idx: range):
         outs = [fn(flat_t[i], flat_g[i], cell_size, max_iters=mi, return_info=True) for i in idx]
         return jax.block_until_ready(outs)
 
-    threads = _num_threads(n, num_threads) if jax.default_backend() == "cpu" else 1
+    threads = _num_threads(n, num_threads) if on_cpu else 1
     if threads == 1:
         outs = solve_range(range(n))
     else:

@@ -168,6 +168,12 @@ def test_batched_threads_vmap_and_loop_agree():
         trav.reshape(6, 64, 64), goal.reshape(6, 64, 64)
     )
     np.testing.assert_allclose(np.asarray(jac), np.asarray(vm), atol=1e-5)
+    # The accelerator path of distance(backend="jacobi"): one vmapped call for the batch.
+    jb, jinfo = eikonal._distance_jacobi_batch_jit(
+        trav.reshape(6, 64, 64), goal.reshape(6, 64, 64), H
+    )
+    np.testing.assert_array_equal(np.asarray(jb), np.asarray(jac))
+    assert bool(jnp.all(jinfo.converged))
 
 
 def test_no_recompilation_between_calls():
