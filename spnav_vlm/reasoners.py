@@ -30,7 +30,7 @@ from typing import Any
 from spnav_jax.data.vocab import OBJECT_TYPES
 from spnav_jax.eval.protocols import RELATIONS, GoalDescription
 from spnav_vlm import rule_parse as rp
-from spnav_vlm.grounding import Grounder, Grounding
+from spnav_vlm.grounding import Grounder, Grounding, type_labels
 
 log = logging.getLogger(__name__)
 
@@ -194,6 +194,9 @@ class RuleReasoner:
                 if previous is not None:
                     reference = previous.target or previous.reference
                     ref_g = Grounding(reference, previous.confidence, "synonym", ref_phrase)
+                    if reference is not None:  # the pointer cannot resolve "it"
+                        noun = type_labels(reference)[0]
+                        text = re.sub(rf"\b{re.escape(ref_phrase)}\s*$", f"the {noun}", text)
             else:
                 ref_g = self._ground(ref_phrase, categories)
         if ref_g is not None and ref_g.ok:
@@ -246,7 +249,9 @@ class RuleReasoner:
                 text = "on " + text
             text = "the free space " + text
         if kind == "object" and previous is not None and refers_to_one and target is not None:
-            text = re.sub(r"^(?:the )?ones?\b", f"the {_target_noun(previous)}", text)
+            text = re.sub(r"\bones?\b", _target_noun(previous), text, count=1)
+            if not text.startswith(("the ", "a ", "an ")):
+                text = "the " + text
         text = re.sub(r"\s+", " ", text).strip()
         return GoalDescription(
             kind=kind,
@@ -260,8 +265,6 @@ class RuleReasoner:
 
 def _target_noun(goal: GoalDescription) -> str:
     """A plain noun for a goal's target ("coffee table" for CoffeeTable)."""
-    from spnav_vlm.grounding import type_labels
-
     return type_labels(goal.target)[0] if goal.target else "one"
 
 

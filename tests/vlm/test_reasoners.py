@@ -66,6 +66,13 @@ def test_goal_text_is_the_goal_phrase(rule):
     g = rule("Please wait for me in the open space on the left side of the sofa, thanks!")
     assert g.text == "the open space on the left side of the sofa"
     assert rule("Wait for me around the door").text == "the free space around the door"
+    # the pointer reads the text alone: back-references are spelled out
+    g = rule("See the sofa? Go to the lamp left of it.")
+    assert _fields(g) == ("object", "FloorLamp", "left_of", "Sofa")
+    assert g.text == "the lamp left of the sofa"
+    g = rule("Which table? The closer one. Go there.")
+    assert _fields(g) == ("object", "DiningTable", "closer", "DiningTable")
+    assert g.text == "the closer dining table"
 
 
 def test_categories_ground_free_words(rule):
