@@ -79,21 +79,28 @@ def test_pitch_up_is_the_other_sign():
     assert np.isfinite(down).all()
 
 
+@jax.jit
+def _round_trip(depth, cam):
+    points, valid = depth_to_points(depth, cam)
+    uv, z = point_to_pixel(points, cam)
+    return valid, uv, z
+
+
 @SETTINGS
 @given(
-    w=st.integers(3, 40),
-    h=st.integers(3, 40),
+    # A few image sizes (each compiles once); everything else varies freely.
+    size=st.sampled_from([(3, 4), (16, 12), (33, 25)]),
     vfov=st.floats(20.0, 120.0),
     pitch=st.floats(-60.0, 60.0),
     cam_h=st.floats(0.2, 2.0),
     seed=st.integers(0, 2**31 - 1),
 )
-def test_depth_to_points_point_to_pixel_round_trip(w, h, vfov, pitch, cam_h, seed):
+def test_depth_to_points_point_to_pixel_round_trip(size, vfov, pitch, cam_h, seed):
+    w, h = size
     cam = Camera.from_fov(w, h, vfov, cam_h, pitch)
     depth = np.random.default_rng(seed).uniform(0.1, 9.0, (h, w)).astype(np.float32)
-    points, valid = depth_to_points(depth, cam)
+    valid, uv, z = _round_trip(depth, cam)
     assert bool(valid.all())
-    uv, z = point_to_pixel(points, cam)
     vv, uu = np.meshgrid(np.arange(h) + 0.5, np.arange(w) + 0.5, indexing="ij")
     np.testing.assert_allclose(np.asarray(uv[..., 0]), uu, atol=2e-3)
     np.testing.assert_allclose(np.asarray(uv[..., 1]), vv, atol=2e-3)
