@@ -162,15 +162,7 @@ def _find_spans(
 
 
 def _encode_many(encoder: Callable[[list[str]], np.ndarray], texts: list[str]) -> np.ndarray:
-    """``encoder(texts)``, batched through sentence-transformers when the encoder wraps one.
-
-    :class:`MiniLMEncoder` encodes (and memoises) one text per forward pass, ~20x slower than one
-    batch for the ~150 label phrases on a loaded 2-core CPU.
-    """
-    model = getattr(encoder, "_model", None)
-    if model is not None and hasattr(model, "encode"):
-        vecs = model.encode(texts, normalize_embeddings=True, convert_to_numpy=True, batch_size=256)
-        return np.asarray(vecs, np.float32)
+    """``encoder(texts)`` as float32 (MiniLMEncoder batches every text it has not seen)."""
     return np.asarray(encoder(texts), np.float32)
 
 
