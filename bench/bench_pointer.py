@@ -190,6 +190,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batch", type=int, default=16)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=None, help="write ablation.md / .json here")
+    p.add_argument("--pointers", nargs="*", default=None, help="a subset of the ablation rows")
+    p.add_argument(
+        "--append", action="store_true", help="merge the rows into OUT/ablation.json's rows"
+    )
     p.add_argument("--write-fixtures", type=Path, default=None, help="write test fixtures here")
     args = p.parse_args(argv)
     if args.write_fixtures is not None:
@@ -202,6 +206,19 @@ def main(argv: list[str] | None = None) -> int:
     print_qa(results["qa"])
     if args.episodes is not None:
         results["ablation"] = ablation_part(args)
+        old = args.out / "ablation.json" if args.out is not None else None
+        if args.append and old is not None and old.is_file():
+            prev = json.loads(old.read_text()).get("ablation")
+            if prev and prev["n"] == results["ablation"]["n"]:
+                rows = {**prev["rows"], **results["ablation"]["rows"]}
+                order = [
+                    "OraclePointer",
+                    "ParsedOraclePointer",
+                    "NaviPoint-lite",
+                    "Image centre",
+                    "Random floor pixel",
+                ]
+                results["ablation"]["rows"] = {k: rows[k] for k in order if k in rows}
         print_ablation(results["ablation"])
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
@@ -272,6 +289,8 @@ def ablation_part(args) -> dict:
         "Image centre": CentrePointer(),
         "Random floor pixel": RandomFloorPointer(args.seed),
     }
+    if args.pointers:
+        pointers = {k: v for k, v in pointers.items() if k in args.pointers}
     reasoner = RuleReasoner()
     spec = agent_spec("spnav")
     cfg = RunConfig(batch_size=args.batch, seed=args.seed)
@@ -328,6 +347,8 @@ def ablation_markdown(res: dict) -> str:
 def print_ablation(res: dict) -> None:
     print(f"\nTable 3 ablation on {res['n']} test episodes ({res['episodes_dir']})")
     print(ablation_markdown(res))
+    if not {"OraclePointer", "NaviPoint-lite"} <= res["rows"].keys():
+        return
     oracle = res["rows"]["OraclePointer"]["metrics"]["Average"]["sr"]
     ours = res["rows"]["NaviPoint-lite"]["metrics"]["Average"]["sr"]
     ratio = ours / oracle if oracle > 0 else float("nan")

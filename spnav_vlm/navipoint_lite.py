@@ -5,9 +5,9 @@ observation and goal phrase in, pixel points out) with a ~1M-parameter conv enco
 
 - image: RGB resized to ``image_size`` x ``image_size`` plus two coordinate channels (CoordConv),
   so "left" and "right" are expressible by position;
-- text: MiniLM sentence embeddings of the whole goal phrase, of its target part and of its
-  reference part (the phrase split at its spatial-relation words), plus one-hots of the relation
-  and of the goal kind. Whole-sentence MiniLM vectors of "left of the sofa" and "right of the
+- text: MiniLM sentence embeddings of the goal phrase's target part and of its reference part
+  (the phrase split at its spatial-relation words), plus one-hots of the relation and of the
+  goal kind. Whole-sentence MiniLM vectors of "left of the sofa" and "right of the
   sofa" have cosine ~0.93, so the relation is also given explicitly; it is parsed from the text
   (:func:`parse_relation`) so that training (which only has text) and inference see the same;
 - conditioning: FiLM (per-channel scale and shift from the text features) after every stage, and
@@ -40,6 +40,7 @@ __all__ = [
     "NaviPointLite",
     "NaviPointLitePointer",
     "TextFeaturizer",
+    "BatchedMiniLM",
     "default_checkpoint_dir",
     "goal_phrase",
     "parse_relation",
@@ -57,14 +58,15 @@ EMBED_DIM = 384
 _RELATION_PATTERNS: tuple[tuple[str, str], ...] = (
     ("in_front_of", r"in front of|in front"),
     ("behind", r"behind|in back of|at the back of"),
-    ("next_to", r"next to|beside|alongside|adjacent to"),
+    ("next_to", r"(?:right |just )?next to|beside|alongside|adjacent to"),
+    ("near", r"not far from|near|close to|around|by"),
     ("left_of", r"left"),
     ("right_of", r"right"),
-    ("above", r"above|on top of|over"),
+    # "the pillow on the settee" is above; "on the left (side of)" is not.
+    ("above", r"above|on top of|over|on(?= (?!(?:the |a |an )?(?:left|right|side)\b)\w)"),
     ("below", r"below|under|underneath|beneath"),
     ("closer", r"closer|closest|nearer|nearest"),
-    ("farther", r"farther|farthest|further|furthest"),
-    ("near", r"near|close to|around|by"),
+    ("farther", r"farther|farthest|further|furthest|far"),
 )
 _RELATION_RE = re.compile(
     r"\b(" + "|".join(f"(?P<{name}>{pat})" for name, pat in _RELATION_PATTERNS) + r")\b",
@@ -86,7 +88,7 @@ _STOP = {
     "that",
     "which",
 }
-_LR_RE = re.compile(r"\b(left|right)(most)?\b", re.IGNORECASE)
+_LR_RE = re.compile(r"\b(left|right)(most)?\b(?! next to)", re.IGNORECASE)
 
 
 def default_checkpoint_dir() -> Path:
@@ -165,15 +167,59 @@ def swap_left_right(text: str) -> str:
     return _LR_RE.sub(sub, text)
 
 
-class TextFeaturizer:
-    """Goal phrase -> conditioning vector ``[3 * 384 + len(RELATIONS) + 1 + len(GOAL_KINDS)]``.
+class BatchedMiniLM:
+    """The packaged MiniLM (as :class:`spnav_vlm.embeddings.MiniLMEncoder`), encoding the texts
+    it has not seen in batches: ``list[str] -> [N, 384]`` float32, L2-normalised, memoised.
 
-    Args:
-      encoder: a callable ``list[str] -> [N, 384]`` (a :class:`spnav_vlm.embeddings.MiniLMEncoder`);
-        None loads the packaged MiniLM lazily on first use.
+    Encoding tens of thousands of training phrases one call at a time took minutes.
     """
 
-    dim = 3 * EMBED_DIM + len(RELATIONS) + 1 + len(GOAL_KINDS)
+    def __init__(self, model_path=None, device: str = "cpu", batch_size: int = 256) -> None:
+        from sentence_transformers import SentenceTransformer
+
+        from spnav_vlm.embeddings import default_model_path
+
+        path = Path(model_path) if model_path is not None else default_model_path()
+        if not path.exists():
+            raise FileNotFoundError(f"sentence-embedding model not found at {path}")
+        self._model = SentenceTransformer(str(path), device=device)
+        self.batch_size = int(batch_size)
+        self._memo: dict[str, np.ndarray] = {}
+
+    def __call__(self, texts) -> np.ndarray:
+        if isinstance(texts, str):
+            raise TypeError("BatchedMiniLM takes a list of texts, got a single str")
+        new = sorted({str(t) for t in texts} - self._memo.keys())
+        if new:
+            vecs = self._model.encode(
+                new,
+                batch_size=self.batch_size,
+                normalize_embeddings=True,
+                convert_to_numpy=True,
+                show_progress_bar=False,
+            ).astype(np.float32)
+            self._memo.update(zip(new, vecs, strict=True))
+        if len(texts) == 0:
+            return np.zeros((0, EMBED_DIM), np.float32)
+        return np.stack([self._memo[str(t)] for t in texts])
+
+
+class TextFeaturizer:
+    """Goal phrase -> conditioning vector ``[2 * 384 + len(RELATIONS) + 1 + len(GOAL_KINDS)]``.
+
+    The phrase is split at its relation words (:func:`split_goal_phrase`); the vector holds the
+    MiniLM embeddings of the target part and of the reference part (zeros without one), a
+    one-hot of the relation (or none) and of the goal kind. The whole-phrase embedding adds
+    little beyond these and made featurising a 24k-pair training set take minutes (each
+    distinct phrase is a MiniLM forward pass; target and reference parts repeat a lot).
+
+    Args:
+      encoder: a callable ``list[str] -> [N, 384]`` (e.g. a
+        :class:`spnav_vlm.embeddings.MiniLMEncoder`); None loads the packaged MiniLM
+        (:class:`BatchedMiniLM`) lazily on first use.
+    """
+
+    dim = 2 * EMBED_DIM + len(RELATIONS) + 1 + len(GOAL_KINDS)
 
     def __init__(self, encoder=None) -> None:
         self._encoder = encoder
@@ -181,9 +227,7 @@ class TextFeaturizer:
     @property
     def encoder(self):
         if self._encoder is None:
-            from spnav_vlm.embeddings import MiniLMEncoder
-
-            self._encoder = MiniLMEncoder()
+            self._encoder = BatchedMiniLM()
         return self._encoder
 
     def __call__(self, texts: list[str], kinds: list[str]) -> np.ndarray:
@@ -200,20 +244,22 @@ class TextFeaturizer:
         if n == 0:
             return np.zeros((0, self.dim), np.float32)
         splits = [split_goal_phrase(t) for t in texts]
-        full = self.encoder(list(texts))
-        target = self.encoder([s[1] or t for s, t in zip(splits, texts, strict=True)])
+        target_texts = [s[1] or t for s, t in zip(splits, texts, strict=True)]
         ref_texts = [s[2] for s in splits]
-        ref = np.zeros((n, EMBED_DIM), np.float32)
         has_ref = [i for i, r in enumerate(ref_texts) if r]
+        # One encoder call for all phrases, so a batching encoder sees them together.
+        allv = self.encoder(target_texts + [ref_texts[i] for i in has_ref])
+        target = allv[:n]
+        ref = np.zeros((n, EMBED_DIM), np.float32)
         if has_ref:
-            ref[has_ref] = self.encoder([ref_texts[i] for i in has_ref])
+            ref[has_ref] = allv[n:]
         rel = np.zeros((n, len(RELATIONS) + 1), np.float32)
         for i, (r, _, _) in enumerate(splits):
             rel[i, RELATIONS.index(r) if r is not None else len(RELATIONS)] = 1.0
         kind = np.zeros((n, len(GOAL_KINDS)), np.float32)
         for i, k in enumerate(kinds):
             kind[i, GOAL_KINDS.index(k)] = 1.0
-        return np.concatenate([full, target, ref, rel, kind], axis=1).astype(np.float32)
+        return np.concatenate([target, ref, rel, kind], axis=1).astype(np.float32)
 
 
 @dataclasses.dataclass(frozen=True)

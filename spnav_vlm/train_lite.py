@@ -21,6 +21,7 @@ import json
 import logging
 import math
 import re
+import sys
 import time
 from pathlib import Path
 
@@ -279,6 +280,7 @@ class TrainConfig:
     crop_min_scale: float = 0.8
     jitter: float = 0.2
     max_points: int = 16
+    max_steps: int | None = None
 
 
 def _target_points(qa: QASet, idx: np.ndarray, max_points: int) -> tuple[np.ndarray, np.ndarray]:
@@ -589,6 +591,9 @@ def train(
     n = len(train_set.records)
     steps_per_epoch = max(1, n // cfg.batch)
     total = steps_per_epoch * cfg.epochs
+    if cfg.max_steps is not None:  # a step budget: the schedule spans it, epochs follow from it
+        total = int(cfg.max_steps)
+    n_epochs = -(-total // steps_per_epoch)
     start_epoch, step, history = 0, 0, []
     state_path = out / "train_state.pt"
     if resume and state_path.is_file():
@@ -604,7 +609,7 @@ def train(
     t0 = time.monotonic()
     hm = model.config.heatmap_size
     metrics: dict = history[-1] if history else {}
-    end_epoch = cfg.epochs
+    end_epoch = n_epochs
     if stop_after_epochs is not None:
         end_epoch = min(end_epoch, start_epoch + stop_after_epochs)
     for epoch in range(start_epoch, end_epoch):
@@ -614,7 +619,7 @@ def train(
         if progress:
             from tqdm import tqdm
 
-            bar = tqdm(bar, desc=f"epoch {epoch + 1}/{cfg.epochs}", unit="batch")
+            bar = tqdm(bar, desc=f"epoch {epoch + 1}/{n_epochs}", unit="batch")
         run_loss, stopped = 0.0, False
         for k in bar:
             idx = perm[k * cfg.batch : (k + 1) * cfg.batch]
@@ -637,6 +642,8 @@ def train(
                 bar.set_postfix(loss=f"{run_loss / (k + 1):.3f}")
             if max_minutes is not None and time.monotonic() - t0 > 60 * max_minutes:
                 stopped = True
+                break
+            if step >= total:
                 break
         metrics = {"epoch": epoch + 1, "step": step, "train_loss": run_loss / max(1, k + 1)}
         if val_set is not None:
@@ -676,6 +683,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--val", default=None, help="validation QA directory (default: none)")
     p.add_argument("--epochs", type=int, default=TrainConfig.epochs)
     p.add_argument("--batch", type=int, default=TrainConfig.batch)
+    p.add_argument(
+        "--steps", type=int, default=None, help="optimisation steps (overrides --epochs)"
+    )
     p.add_argument("--lr", type=float, default=TrainConfig.lr)
     p.add_argument("--seed", type=int, default=TrainConfig.seed)
     p.add_argument("--resume", action="store_true", help="continue from OUT/train_state.pt")
@@ -685,9 +695,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--limit", type=int, default=None, help="use the first N QA pairs only")
     p.add_argument(
         "--render-masks",
-        action="store_true",
-        help="rebuild exact target masks from the splits' Parquet by re-rendering (training "
-        "targets and accuracy); without it the target is blobs at the answer points",
+        choices=("none", "val", "all"),
+        default="none",
+        help="rebuild exact target masks from the splits' Parquet by re-rendering: for the "
+        "validation accuracy (val) and also as training targets (all); without them the target "
+        "is blobs at the answer points and a hit is a point within the hit radius of one",
     )
     p.add_argument("-v", "--verbose", action="store_true")
     args = p.parse_args(argv)
@@ -704,23 +716,36 @@ def main(argv: list[str] | None = None) -> int:
     model_cfg = NaviPointLiteConfig(image_size=args.image_size, heatmap_size=args.image_size // 2)
     feat = TextFeaturizer()
 
-    def masks(d):
-        return render_target_masks(d, progress=True) if args.render_masks else None
+    def masks(d, which):
+        return render_target_masks(d, progress=True) if args.render_masks in which else None
 
     train_set = load_qa_set(
-        args.data, feat, args.image_size, args.limit, progress=True, target_masks=masks(args.data)
+        args.data,
+        feat,
+        args.image_size,
+        args.limit,
+        progress=True,
+        target_masks=masks(args.data, ("all",)),
     )
     val_set = None
     if args.val:
         val_set = load_qa_set(
-            args.val, feat, args.image_size, progress=True, target_masks=masks(args.val)
+            args.val,
+            feat,
+            args.image_size,
+            progress=True,
+            target_masks=masks(args.val, ("val", "all")),
         )
-    cfg = TrainConfig(epochs=args.epochs, batch=args.batch, lr=args.lr, seed=args.seed)
+    cfg = TrainConfig(
+        epochs=args.epochs, batch=args.batch, lr=args.lr, seed=args.seed, max_steps=args.steps
+    )
     extra = {
         "data": str(args.data),
         "val_data": args.val,
         "n_train": len(train_set.records),
         "n_train_images": int(len(train_set.images)),
+        "render_masks": args.render_masks,
+        "argv": list(argv) if argv is not None else sys.argv[1:],
     }
     metrics = train(
         train_set,

@@ -118,6 +118,10 @@ def toy(tmp_path_factory):
         ("the closer table", ("closer", "table", "")),
         ("the chair next to the bed", ("next_to", "chair", "bed")),
         ("the sofa", (None, "sofa", "")),
+        ("the work desk that is right next to the stool", ("next_to", "work desk", "stool")),
+        ("the pillow on the settee", ("above", "pillow", "settee")),
+        ("the blue chair on the left", ("left_of", "blue chair", "")),
+        ("the stool which is not far from the bed", ("near", "stool", "bed")),
     ],
 )
 def test_split_goal_phrase(text, expected):
@@ -128,6 +132,8 @@ def test_swap_left_right_is_an_involution():
     t = "Left of the sofa, not the rightmost chair on the right"
     assert npl.swap_left_right(t) == "Right of the sofa, not the leftmost chair on the left"
     assert npl.swap_left_right(npl.swap_left_right(t)) == t
+    # "right next to" is not a side.
+    assert npl.swap_left_right("the desk right next to the bed") == "the desk right next to the bed"
 
 
 def test_goal_phrase_falls_back_to_fields():
@@ -143,7 +149,7 @@ def test_text_features_separate_left_and_right():
     feat = npl.TextFeaturizer(BagOfWordsEncoder())
     f = feat(["the mug left of the laptop", "the mug right of the laptop"], ["object"] * 2)
     assert f.shape == (2, npl.TextFeaturizer.dim)
-    rel = slice(3 * npl.EMBED_DIM, 3 * npl.EMBED_DIM + 11)
+    rel = slice(2 * npl.EMBED_DIM, 2 * npl.EMBED_DIM + 11)
     assert not np.array_equal(f[0, rel], f[1, rel])
     with pytest.raises(ValueError, match="non-empty"):
         feat(["  "], ["object"])
