@@ -47,6 +47,7 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
+_FLOOR_TYPES = frozenset({"Floor"})
 ACTION_NAMES = {MOVE_AHEAD: "MoveAhead", ROTATE_LEFT: "RotateLeft", ROTATE_RIGHT: "RotateRight"}
 
 
@@ -61,29 +62,38 @@ def _metadata(event_or_metadata) -> Mapping:
 def scene_from_metadata(event_or_metadata, max_boxes: int = DEFAULT_MAX_BOXES) -> Scene:
     """A Scene from an Event (or its metadata): one box per object, instance ids 1..K in order.
 
+    Objects of type "Floor" get instance id 0 and no box (our floor is the plane y = 0).
     ``bounds`` come from ``metadata["sceneBounds"]`` when present, else from the objects' extent.
     Raises ValueError when there are more objects than ``max_boxes``.
     """
     meta = _metadata(event_or_metadata)
     objects, boxes = [], []
-    for i, obj in enumerate(meta.get("objects", [])):
+    for obj in meta.get("objects", []):
+        kind = obj["objectType"]
+        o = dict(obj)
+        if kind in _FLOOR_TYPES:
+            # The floor is instance 0 and the plane y = 0 in our conventions: no box, so it
+            # neither blocks the agent nor the navigation grid.
+            o["instanceId"] = 0
+            objects.append(o)
+            continue
         aabb = obj.get("axisAlignedBoundingBox")
         if not aabb:
             raise ValueError(f"object {obj.get('objectId')!r} has no axisAlignedBoundingBox")
         c, s = aabb["center"], aabb["size"]
         lo = [float(c[k]) - float(s[k]) / 2 for k in "xyz"]
         hi = [float(c[k]) + float(s[k]) / 2 for k in "xyz"]
-        kind = obj["objectType"]
-        o = dict(obj)
-        o["instanceId"] = i + 1
+        iid = len(boxes) + 1
+        o["instanceId"] = iid
         objects.append(o)
+        known = kind if kind in CATEGORY_ID else "Nothing"
         boxes.append(
             {
                 "min": lo,
                 "max": hi,
-                "instanceId": i + 1,
-                "objectType": kind if kind in CATEGORY_ID else "Nothing",
-                "color": list(category_color(kind if kind in CATEGORY_ID else "Nothing")),
+                "instanceId": iid,
+                "objectType": known,
+                "color": list(category_color(known)),
             }
         )
     sb = meta.get("sceneBounds")
@@ -159,7 +169,7 @@ def observation_from_event(event, scene: Scene | None = None) -> Observation:
         depth = np.asarray(dframe, np.float32).reshape(h, w)
         depth = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32)
     scene = scene_from_metadata(event) if scene is None else scene
-    ids = {o["objectId"]: int(o["instanceId"]) for o in scene.objects}
+    ids = {o["objectId"]: int(o["instanceId"]) for o in scene.objects if o["instanceId"] > 0}
     instance = np.zeros((h, w), np.int32)
     masks = getattr(event, "instance_masks", None) or {}
     for object_id, iid in ids.items():

@@ -33,6 +33,7 @@ def _frames(meta):
     seg = np.zeros((H, W, 3), np.uint8)
     want = np.zeros((H, W), np.int32)
     seg[:, :] = colors["Wall|1|2"]
+    seg[5, :] = colors["Floor|+00.00|+00.00|+00.00"]
     seg[3:, 2:6] = colors["Sofa|+01.20|+00.00|+01.50"]
     want[3:, 2:6] = 1
     seg[4, 3] = colors["RemoteControl|+01.20|+00.45|+01.20"]
@@ -84,7 +85,12 @@ def test_scene_from_metadata_and_render():
     ev, _ = _event(_metadata())
     scene = thor.scene_from_metadata(ev, max_boxes=8)
     assert scene.bounds == (-3.0, -1.5, 3.0, 3.5)
-    assert [o["instanceId"] for o in scene.objects] == [1, 2, 3]
+    assert [o["instanceId"] for o in scene.objects] == [1, 2, 3, 0]  # the floor is 0, no box
+    assert len(scene.boxes) == 3
+    from spnav_jax.sim import navgrid
+
+    reach = navgrid.reachable_positions(scene, start_xz=(-1.0, 1.5))
+    assert len(reach) > 100  # the floor slab does not block the grid
     assert scene.objects[0]["objectId"] == "Sofa|+01.20|+00.00|+01.50"
     cat = np.asarray(scene.arrays.category)
     assert cat[0] == CATEGORY_ID["Sofa"] and cat[1] == CATEGORY_ID["RemoteControl"]
