@@ -11,7 +11,8 @@ runner calls :func:`call_pointer`, so plain two-argument callables work unchange
 - :class:`ParsedOraclePointer`: the *reasoner's* GoalDescription resolved against the ground-truth
   segmentation and object metadata: instances of the described type among the visible ones,
   filtered by the described relation to a visible instance of the reference type; for an area the
-  floor pixels of the region (relation + reference, :func:`spnav_jax.data.relations.area_mask`).
+  visible floor pixel of the region (relation + reference,
+  :func:`spnav_jax.data.relations.area_mask`) nearest the region's centre (:func:`area_centre`).
   So a wrong type, relation or reference from the reasoner sends the agent to the wrong place.
   A GoalDescription with no target (the "w/o reasoning" ablation hands the raw instruction over)
   falls back to the visible type named first in ``goal.text``, ignoring relations.
@@ -39,6 +40,7 @@ __all__ = [
     "ParsedOraclePointer",
     "call_pointer",
     "lift_pixels",
+    "area_centre",
     "FLOOR_MAX_M",
 ]
 
@@ -100,6 +102,30 @@ def _pixel_nearest(mask: np.ndarray, xyz: np.ndarray, target_xz) -> PointResult:
 
 def _floor_mask(ctx: PointerContext, xyz: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return valid & (np.asarray(ctx.seg) == 0) & (xyz[..., 1] < FLOOR_MAX_M)
+
+
+def area_centre(
+    reference: rel.SeenObject, relation: str, pose, cfg: rel.RelationConfig
+) -> tuple[float, float]:
+    """World (x, z) centre of the whole area (:func:`spnav_jax.data.relations.area_mask`).
+
+    The middle of the region's band on the named side of the reference; for ``near`` (a ring)
+    the reference's own centre, so the visible ring pixel nearest to it is chosen, as the
+    dataset snaps a ring's centroid to its nearest reachable point.
+    """
+    cx, cz = reference.centre_world[0], reference.centre_world[2]
+    if relation == "near":
+        return cx, cz
+    th = float(pose[2])
+    fwd = np.array([math.cos(th), math.sin(th)])
+    left = np.array([-math.sin(th), math.cos(th)])
+    half_f, half_l = reference.half_extent_ego()
+    width = cfg.area_max_m - cfg.area_min_m
+    half_along = half_l if relation in ("left_of", "right_of") else half_f
+    lo = max(cfg.area_min_m, half_along + cfg.area_clearance_m)
+    direction = {"left_of": left, "right_of": -left, "in_front_of": -fwd, "behind": fwd}[relation]
+    c = np.array([cx, cz]) + (lo + width / 2) * direction
+    return float(c[0]), float(c[1])
 
 
 class OraclePointer:
@@ -212,6 +238,5 @@ class ParsedOraclePointer:
         )
         if not area.any():
             return PointResult.failed("not_found")
-        vv, uu = np.nonzero(area)
-        centroid = (float(xyz[vv, uu, 0].mean()), float(xyz[vv, uu, 2].mean()))
-        return _pixel_nearest(area, xyz, centroid)
+        centre = area_centre(ref, relation, context.pose, self.relation_config)
+        return _pixel_nearest(area, xyz, centre)

@@ -110,3 +110,25 @@ def test_without_reasoning_uses_first_mentioned_type(ctx):
 def test_pointers_require_context():
     with pytest.raises(ValueError, match="PointerContext"):
         P.ParsedOraclePointer()(None, GoalDescription("object", "Chair"))
+
+
+@pytest.mark.parametrize("relation", ["left_of", "right_of", "in_front_of", "behind"])
+def test_area_centre_lies_in_the_area(relation):
+    from spnav_jax.data import relations as rel
+
+    sofa = rel.SeenObject(
+        2,
+        "Sofa",
+        "s",
+        500,
+        (48, 60),
+        (32, 54, 63, 71),
+        (2.0, 0.0, 0.4),
+        (0.9, 0.85, 1.6),
+        (2.0, 0.4, 0.0),
+        heading=0.3,
+    )
+    pose = (0.0, 0.0, 0.3)
+    c = P.area_centre(sofa, relation, pose, rel.RelationConfig())
+    assert rel.area_mask(np.array(c), sofa, relation, pose, rel.RelationConfig())
+    assert P.area_centre(sofa, "near", pose, rel.RelationConfig()) == (2.0, 0.0)
