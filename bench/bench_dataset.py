@@ -10,8 +10,10 @@ Measured in one run:
      200,000 / 200) in-process, seconds per scene;
   3. the default test benchmark (20 scenes, 1,315 episodes = 713 SpON + 602 SpAN) generated for
      real with ``--workers`` processes, wall-clock seconds, against the 5-minute target;
-  4. the full dataset (200 scenes, 10,000 episodes, 200,000 QA) extrapolated from (2) and the
-     parallel speed-up seen in (3), against the 60-minute target.
+  4. the full dataset (200 scenes, 10,000 episodes, 200,000 QA) extrapolated from (2): with the
+     parallel speed-up seen in (3) (20 x one test scene / the test run's wall time), and for one
+     worker (200 x (2)), against the 60-minute target. On a loaded machine the speed-up
+     mixes in the load change between (2) and (3); both figures are printed.
 Writes bench_dataset.json and bench_dataset.png to --out.
 """
 
@@ -124,9 +126,11 @@ def main() -> None:
     # Parallel speed-up actually achieved on the test run (includes worker start-up).
     speedup = 20 * one_test / test["seconds"]
     full_est = 200 * train["seconds"] / max(speedup, 1e-9)
+    full_serial = 200 * train["seconds"]
     rows = [
         ("test benchmark (measured)", test["seconds"], TEST_TARGET_S),
-        ("full dataset (extrapolated)", full_est, FULL_TARGET_S),
+        ("full dataset (x run speed-up)", full_est, FULL_TARGET_S),
+        ("full dataset (1 worker)", full_serial, FULL_TARGET_S),
     ]
     print()
     print(f"{'what':<30} {'ours (s)':>10} {'target (s)':>11} {'ours / target':>14}")
@@ -140,6 +144,7 @@ def main() -> None:
         "test_benchmark": test,
         "parallel_speedup": speedup,
         "full_dataset_extrapolated_s": full_est,
+        "full_dataset_one_worker_s": full_serial,
         "targets_s": {"test": TEST_TARGET_S, "full": FULL_TARGET_S},
     }
     (out / "bench_dataset.json").write_text(json.dumps(result, indent=2))

@@ -13,7 +13,7 @@ distance is in range and the expert (:mod:`spnav_jax.data.expert`) reaches it in
 then replay every kept trajectory in the simulator (``env.step_batch``) and drop the ones it does
 not confirm. Views also yield NaviPoint QA pairs (up to ``qa_per_image`` per view, alternating
 object / area); a view starts at most one episode. SpON episodes prefer goals with a same-type
-distractor in view.
+distractor in view, then (both tasks) the relation used least so far in the scene.
 
 Files (layout in :mod:`spnav_jax.data.io`) are written atomically; a shard's
 ``done/scene-<seed>.json`` marker is written last. Resuming (running the same request on the
@@ -192,12 +192,15 @@ def _instruction(goal, rng: np.random.Generator, paraphrase=None) -> ins.Instruc
     )
 
 
-def _pick(goals: list, rng: np.random.Generator, prefer_distractor: bool):
+def _pick(goals: list, rng: np.random.Generator, prefer_distractor: bool, counts: dict):
+    """A random goal, preferring a distractor in view, then the relation used least so far."""
     if not goals:
         return None
     if prefer_distractor:
         with_d = [g for g in goals if g.has_distractor]
         goals = with_d or goals
+    least = min(counts.get(g.relation, 0) for g in goals)
+    goals = [g for g in goals if counts.get(g.relation, 0) == least]
     return goals[int(rng.integers(len(goals)))]
 
 
@@ -242,6 +245,7 @@ def generate_shard(
     }
     qa_rows: list[tuple[int, object, ins.Instruction, np.ndarray]] = []
     qa_kinds = {"object": 0, "area": 0}
+    rel_counts: dict[str, dict[str, int]] = {"object": {}, "area": {}}
     views: dict[int, np.ndarray] = {}
     poses_of: dict[int, tuple] = {}
     need_views = 8 * (spec.n_object + spec.n_area) + 2 * math.ceil(spec.n_qa / cfg.qa_per_image)
@@ -284,7 +288,7 @@ def generate_shard(
                     break
                 cands = list(goals[kind])
                 while cands:
-                    goal = _pick(cands, rng, prefer_distractor=kind == "object")
+                    goal = _pick(cands, rng, kind == "object", rel_counts[kind])
                     cands.remove(goal)
                     geo = navgrid.geodesic_distance(ctx.grid, pose[:2], goal.goal_xz)
                     if not cfg.sampler.min_geodesic_m <= geo <= cfg.sampler.max_geodesic_m:
@@ -297,6 +301,7 @@ def generate_shard(
                         continue
                     instr = _instruction(goal, rng, paraphrase)
                     pending.append((kind, vid, goal, pose, acts, geo, instr))
+                    rel_counts[kind][goal.relation] = rel_counts[kind].get(goal.relation, 0) + 1
                     used = True
                     break
             n_q = min(cfg.qa_per_image, spec.n_qa - len(qa_rows))
