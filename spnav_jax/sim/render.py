@@ -16,7 +16,7 @@ about ``tile`` x ``tile`` pixels; each tile keeps only the boxes that can inters
 and visits them in chunks of ``chunk`` boxes (a dynamic trip count) with a running nearest hit,
 laid out [chunk, rays] so the reduction is elementwise. The nearest hit's (depth, box index) is
 packed into one int32 (positive float32 bit patterns sort like the floats) so one ``min`` finds
-it; the winner's exact depth, face and colour come from one row gather afterwards. ``tile=0``
+it; the winner's exact depth, face and colour are gathered (per column) afterwards. ``tile=0``
 visits every box for every ray (the PERFORMANCE-NOTES baseline). ``render_batch`` maps over
 small groups of cameras (``lax.map`` of a ``vmap``), which beat one wide vmap on CPU.
 """
@@ -157,33 +157,43 @@ def _frustum_visible(lo, hi, active, corners) -> jax.Array:
 
 
 def _box_table(arrays: SceneArrays) -> jax.Array:
-    """``[N, 11]`` rows (min xyz, max xyz, rgb, instance, active): one row gather per pixel."""
+    """``[11, N]`` columns (min xyz, max xyz, rgb, instance, active) of the boxes."""
     return jnp.concatenate(
         [
-            arrays.box_min,
-            arrays.box_max,
-            arrays.color,
-            arrays.instance[:, None].astype(jnp.float32),
-            arrays.active[:, None].astype(jnp.float32),
+            arrays.box_min.T,
+            arrays.box_max.T,
+            arrays.color.T,
+            arrays.instance[None].astype(jnp.float32),
+            arrays.active[None].astype(jnp.float32),
         ],
-        axis=1,
+        axis=0,
     ).astype(jnp.float32)
 
 
 def _shade(table, origin, d, inv, best, idx_mask: int, ceiling_m: float, far_m: float):
-    """Exact depth, face shading, floor / ceiling, colour and instance of ``[R]`` rays."""
-    n = table.shape[0]
+    """Exact depth, face shading, floor / ceiling, colour and instance of ``[R]`` rays.
+
+    Returns ``((r, g, b) uint8 [R] each, depth [R], instance [R])``.
+    """
+    n = table.shape[1]
     idx = best & idx_mask
     # A padding box (a far point) can only be "hit" by a ray through that exact point.
     box_hit = (best != _INT_MAX) & (idx < n)
-    row = table[jnp.where(box_hit, idx, 0)]
-    box_hit = box_hit & (row[:, 10] > 0.5)
+    # One 1-D gather per column: ~4x cheaper than gathering [R, 11] rows on XLA:CPU.
+    col = [c[jnp.where(box_hit, idx, 0)] for c in table]
+    box_hit = box_hit & (col[10] > 0.5)
     # Exact depth and face of the winning box.
-    t1 = (row[:, 0:3] - origin[None]) * inv
-    t2 = (row[:, 3:6] - origin[None]) * inv
-    tmin_axes = jnp.minimum(t1, t2)
-    t_box = jnp.where(box_hit, jnp.max(tmin_axes, axis=-1), jnp.inf)
-    face = jnp.argmax(tmin_axes, axis=-1)
+    tmin_axes = [
+        jnp.minimum((col[a] - origin[a]) * inv[:, a], (col[3 + a] - origin[a]) * inv[:, a])
+        for a in range(3)
+    ]
+    t_near = jnp.maximum(jnp.maximum(tmin_axes[0], tmin_axes[1]), tmin_axes[2])
+    t_box = jnp.where(box_hit, t_near, jnp.inf)
+    face = jnp.where(
+        tmin_axes[0] >= jnp.maximum(tmin_axes[1], tmin_axes[2]),
+        0,
+        jnp.where(tmin_axes[1] >= tmin_axes[2], 1, 2),
+    )
     dy = d[:, 1]
     t_floor = jnp.where(dy < 0, -origin[1] * inv[:, 1], jnp.inf)
     t_ceil = jnp.where(dy > 0, (ceiling_m - origin[1]) * inv[:, 1], jnp.inf)
@@ -197,20 +207,23 @@ def _shade(table, origin, d, inv, best, idx_mask: int, ceiling_m: float, far_m: 
         _SHADE_X,
         jnp.where(face == 2, _SHADE_Z, jnp.where(dy < 0, _SHADE_TOP, _SHADE_BOTTOM)),
     )
-    box_rgb = row[:, 6:9] * shade[:, None]
     px = origin[0] + t_plane * d[:, 0]
     pz = origin[2] + t_plane * d[:, 2]
     checker = (jnp.floor(px / FLOOR_TILE_M) + jnp.floor(pz / FLOOR_TILE_M)) % 2
-    floor_rgb = jnp.asarray(category_color("Floor"), jnp.float32)[None] * (
-        0.88 + 0.12 * checker[:, None]
-    )
-    ceil_rgb = jnp.asarray(category_color("Ceiling"), jnp.float32)[None]
-    plane_rgb = jnp.where((t_floor <= t_ceil)[:, None], floor_rgb, ceil_rgb)
-    rgb = jnp.where(use_box[:, None], box_rgb, plane_rgb)
-    rgb = jnp.where(valid[:, None], rgb, 0.0)
-    rgb = jnp.clip(jnp.round(rgb * 255.0), 0, 255).astype(jnp.uint8)
-    instance = jnp.where(valid & use_box & box_hit, row[:, 9].astype(jnp.int32), 0)
-    return rgb, depth, instance
+    floor_gain = 0.88 + 0.12 * checker
+    is_floor = t_floor <= t_ceil
+    # Planar channels ([R] each): interleaving to [..., 3] once at the end is much cheaper on
+    # XLA:CPU than carrying a minor dimension of 3 through the shading and the untiling.
+    rgb = []
+    for c, floor_c, ceil_c in zip(
+        col[6:9], category_color("Floor"), category_color("Ceiling"), strict=True
+    ):
+        plane_c = jnp.where(is_floor, jnp.float32(floor_c) * floor_gain, jnp.float32(ceil_c))
+        v = jnp.where(use_box, c * shade, plane_c)
+        v = jnp.where(valid, v, 0.0)
+        rgb.append(jnp.clip(jnp.round(v * 255.0), 0, 255).astype(jnp.uint8))
+    instance = jnp.where(valid & use_box & box_hit, col[9].astype(jnp.int32), 0)
+    return tuple(rgb), depth, instance
 
 
 def _render(
@@ -255,7 +268,8 @@ def _render(
         x = jnp.swapaxes(x, 1, 2).reshape((ty * th, tx * tw) + x.shape[4:])
         return x[:h, :w]
 
-    return Observation(untile(rgb), untile(depth), untile(instance))
+    rgb = jnp.stack([untile(c) for c in rgb], axis=-1)
+    return Observation(rgb, untile(depth), untile(instance))
 
 
 def _nearest_box_culled(lo, hi, active, idx, inv, corners, chunk: int, idx_mask: int):
