@@ -327,13 +327,17 @@ def test_committed_checkpoint_points_inside_targets():
     obs = _committed_fixtures()
     assert len(obs) >= 6, "fixtures missing beside the committed checkpoint"
     ptr = npl.NaviPointLitePointer()
-    hits = []
+    hits, centre_hits = [], []
     for o in obs:
         data = np.load(FIXTURES / o["file"])
         goal = GoalDescription.from_dict(o["goal"])
         res = ptr(data["rgb"], goal)
+        assert res.ok and res.points_uv.shape == (1, 2)
         u, v = res.points_uv[0]
-        hits.append(bool(data["mask"][int(v), int(u)]))
-    # The fixtures are the first test-split observations, not picked for success; the checkpoint's
-    # README gives its accuracy on the whole split.
-    assert sum(hits) >= len(hits) - 2, hits
+        mask = data["mask"]
+        hits.append(bool(mask[int(v), int(u)]))
+        centre_hits.append(bool(mask[mask.shape[0] // 2, mask.shape[1] // 2]))
+    # The fixtures are the first 8 test-split pairs, not picked for success. The checkpoint's
+    # accuracy is ~56% on the val split (README), so demand half, and far more than the centre.
+    assert sum(hits) >= len(hits) // 2, hits
+    assert sum(hits) >= sum(centre_hits) + 3, (hits, centre_hits)
