@@ -11,7 +11,8 @@ should agree closely; the table reports them beside the throughput.
 
 Run: ``python bench/bench_eval.py [--episodes 32] [--ref-episodes 8] [--out bench/figures]``.
 Writes ``bench_eval.json`` and ``bench_eval.png``. Compilation is excluded for ours (a warm-up
-batch of the same shapes runs first) and for the reference (its env.step warm-up).
+pass over the same episodes runs first, compiling every compaction bucket) and for the
+reference (its env.step warm-up).
 """
 
 from __future__ import annotations
@@ -280,7 +281,8 @@ def main() -> None:
 
     for b in (int(x) for x in args.batches.split(",")):
         cfg = RunConfig(batch_size=b)
-        run_episodes(eps[:b], spec, gt, pointers.OraclePointer(), cfg)  # compile every bucket
+        # Warm-up on the same episodes: compiles every compaction bucket the timed run uses.
+        run_episodes(eps, spec, gt, pointers.OraclePointer(), cfg)
         t = time.perf_counter()
         res = run_episodes(eps, spec, gt, pointers.OraclePointer(), cfg)
         s = time.perf_counter() - t
