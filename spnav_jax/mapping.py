@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from spnav_jax.camera import Camera, pixel_rays
+from spnav_jax.camera import Camera, _camera_axes
 from spnav_jax.geometry import Pose2D
 
 __all__ = [
@@ -136,33 +136,43 @@ def init(config: MapConfig) -> MapState:
     return MapState(jnp.zeros((s, s), jnp.float32), jnp.zeros((s, s), jnp.bool_))
 
 
+def _ray_planes(camera: Camera) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """:func:`pixel_rays` as three ``[H, W]`` planes (forward, left, up).
+
+    The camera axes scaled by 1 / focal length (a 3 x 3 matrix) go through a tiny matmul with
+    the identity: a dot is its own kernel, so they are materialised once. Otherwise XLA fuses
+    the tan / sin / cos of the camera leaves into every pixel of the per-pixel loop, which
+    measured ~2.5x slower for the whole fuse on CPU (``optimization_barrier`` is dropped
+    before fusion on CPU and did not help).
+    """
+    w, h = camera.width, camera.height
+    right, down, optical = _camera_axes(camera.pitch_deg)
+    inv_f = 1.0 / camera.focal_px
+    basis = jnp.stack([right * inv_f, down * inv_f, optical], axis=1).astype(jnp.float32)
+    basis = jnp.dot(basis, jnp.eye(3, dtype=jnp.float32), precision=jax.lax.Precision.HIGHEST)
+    u = (jnp.arange(w, dtype=jnp.float32) + 0.5 - w / 2.0)[None, :]
+    v = (jnp.arange(h, dtype=jnp.float32) + 0.5 - h / 2.0)[:, None]
+    return tuple(basis[k, 0] * u + basis[k, 1] * v + basis[k, 2] for k in range(3))
+
+
 def _pixel_cells(
     depth: jax.Array, pose: Pose2D, camera: Camera, config: MapConfig
 ) -> tuple[jax.Array, jax.Array]:
-    """Per pixel: flat map index ``row * S + col`` (``S * S`` where dropped) and its CODE_*.
+    """Per pixel: flat map index ``row * S + col`` (``S * S``, out of range, where dropped).
 
     Returns ``flat[H, W]`` int32 in ``[0, S * S]`` and ``codes[H, W]`` uint8. The arithmetic is
     :func:`depth_to_points` followed by eq. 7 and :func:`world_to_cell`, folded so that the
-    per-pixel work is a few multiply-adds: the per-frame scalars and the per-camera rays are
-    computed once and kept out of the per-pixel loop by an optimisation barrier (without it XLA
-    recomputes sin / cos / tan in every pixel, ~1.5x slower).
+    per-pixel work is a few multiply-adds on per-frame scalars and the per-camera rays.
     """
     s = config.size
     inv_res = 1.0 / config.resolution
     x0, z0 = config.origin_xz
-    rays = pixel_rays(camera)
-    cos_t, sin_t, off_col, off_row, cam_h = jax.lax.optimization_barrier(
-        (
-            jnp.cos(pose.theta) * inv_res,
-            jnp.sin(pose.theta) * inv_res,
-            (pose.x - x0) * inv_res,
-            (pose.z - z0) * inv_res,
-            jnp.asarray(camera.height_m, jnp.float32),
-        )
-    )
-    ray_fwd, ray_left, ray_up = jax.lax.optimization_barrier(
-        (rays[..., 0], rays[..., 1], rays[..., 2])
-    )
+    ray_fwd, ray_left, ray_up = _ray_planes(camera)
+    cos_t = jnp.cos(pose.theta) * inv_res
+    sin_t = jnp.sin(pose.theta) * inv_res
+    off_col = (pose.x - x0) * inv_res
+    off_row = (pose.z - z0) * inv_res
+    cam_h = jnp.asarray(camera.height_m, jnp.float32)
     depth = depth.astype(jnp.float32)
     # NaN and +-inf compare false: this is isfinite & (> 0) & (<= max) in two comparisons.
     valid = (depth > 0.0) & (depth <= config.max_depth_m)
@@ -206,10 +216,12 @@ def frame_codes(
 
 def _frame_map(flat: jax.Array, codes: jax.Array, size: int) -> jax.Array:
     """``[S, S]`` uint8: per cell the highest code of this frame's points."""
-    # One spare slot at index S*S takes every dropped pixel. Indexing the flat map with the
-    # 2-D [H, W] index array measured ~2x faster on CPU than a (row, col) scatter into [S, S].
-    frame = jnp.zeros((size * size + 1,), jnp.uint8).at[flat].max(codes, mode="drop")
-    return frame[: size * size].reshape(size, size)
+    # Dropped pixels carry index S*S, one past the end, which mode="drop" skips. The operand is
+    # exactly S*S so the reshape is free: a spare dump slot sliced off afterwards made the
+    # following update fusion ~2x slower. Indexing the flat map with the 2-D [H, W] index
+    # array measured ~2x faster on CPU than a (row, col) scatter into [S, S].
+    frame = jnp.zeros((size * size,), jnp.uint8).at[flat].max(codes, mode="drop")
+    return frame.reshape(size, size)
 
 
 def _apply_frame(state: MapState, frame: jax.Array, config: MapConfig) -> MapState:
@@ -232,16 +244,21 @@ def _fuse(
 _fuse_jit = jax.jit(_fuse, static_argnames=("config",))
 
 
-def _camera_in_axes(camera: Camera) -> Camera:
-    return jax.tree.map(lambda leaf: 0 if jnp.ndim(leaf) else None, camera)
-
-
 def _fuse_batch(
     states: MapState, depths: jax.Array, poses: Pose2D, camera: Camera, config: MapConfig
 ) -> MapState:
-    return jax.vmap(_fuse, in_axes=(0, 0, 0, _camera_in_axes(camera), None))(
-        states, depths, poses, camera, config
-    )
+    # A loop over episodes, updating the donated [B, S, S] buffers in place, measured ~25%
+    # faster than vmap at 256 x 256 (equal at 160 x 120): one episode's frame and map stay in
+    # L2 from the scatter through the update, where vmap streams all B maps through L3.
+    def episode(b, maps):
+        log_odds, explored = maps
+        cam = jax.tree.map(lambda leaf: leaf[b] if jnp.ndim(leaf) else leaf, camera)
+        pose = jax.tree.map(lambda leaf: leaf[b], poses)
+        out = _fuse(MapState(log_odds[b], explored[b]), depths[b], pose, cam, config)
+        return log_odds.at[b].set(out.log_odds), explored.at[b].set(out.explored)
+
+    n = states.log_odds.shape[0]
+    return MapState(*jax.lax.fori_loop(0, n, episode, (states.log_odds, states.explored)))
 
 
 _fuse_batch_jit = jax.jit(_fuse_batch, static_argnames=("config",), donate_argnums=(0,))
@@ -354,9 +371,10 @@ def fuse_batch(
 ) -> MapState:
     """Fuse one frame per episode into a batch of maps, in place.
 
-    Equal to ``jax.vmap(fuse)`` (and to a loop of :func:`fuse`), as one jitted call whose state
-    buffers are donated: ``states`` is consumed (its arrays are deleted) and the returned state
-    reuses their memory, so a B x 480 x 480 batch is updated without a copy.
+    Equal to ``jax.vmap(fuse)`` (and to a loop of :func:`fuse`), as one jitted call (a loop
+    over the episodes inside the jit) whose state buffers are donated: ``states`` is consumed
+    (its arrays are deleted) and the returned state reuses their memory, so a B x 480 x 480
+    batch is updated without a copy.
 
     Args:
       states: ``MapState`` with ``[B, S, S]`` leaves. Donated: do not use it afterwards.
