@@ -276,7 +276,8 @@ def main() -> None:
     ref_s = time.perf_counter() - t
     ref_epm = 60 * len(ref_eps) / ref_s
     ref_sr = float(np.mean([m.success for m in ref]))
-    rows.append(("reference (B=1, numpy + skfmm)", len(ref_eps), ref_s, ref_epm, ref_sr))
+    ref_steps = sum(m.steps for m in ref)
+    rows.append(("reference (B=1, numpy + skfmm)", len(ref_eps), ref_s, ref_epm, ref_sr, ref_steps))
     print(f"reference: {len(ref_eps)} episodes in {ref_s:.1f} s, SR {ref_sr:.2f}", flush=True)
 
     for b in (int(x) for x in args.batches.split(",")):
@@ -287,19 +288,34 @@ def main() -> None:
         res = run_episodes(eps, spec, gt, pointers.OraclePointer(), cfg)
         s = time.perf_counter() - t
         sr = float(np.mean([r.metrics.success for r in res]))
-        rows.append((f"ours B={b}", len(eps), s, 60 * len(eps) / s, sr))
+        n_steps = sum(r.metrics.steps for r in res)
+        rows.append((f"ours B={b}", len(eps), s, 60 * len(eps) / s, sr, n_steps))
         print(f"ours B={b}: {len(eps)} episodes in {s:.1f} s, SR {sr:.2f}", flush=True)
 
     print()
-    print("| pipeline | episodes | seconds | episodes/min | x reference | SR |")
-    print("|---|---:|---:|---:|---:|---:|")
-    for name, n, s, epm, sr in rows:
-        print(f"| {name} | {n} | {s:.1f} | {epm:.1f} | {epm / ref_epm:.2f} | {sr:.2f} |")
+    # Episodes differ in length (and the reference fails more, often early), so the agent
+    # steps per second are reported beside the episodes per minute.
+    ref_sps = ref_steps / ref_s
+    head = ["pipeline", "episodes", "seconds", "episodes/min", "x ref", "steps/s", "x ref", "SR"]
+    print("| " + " | ".join(head) + " |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    for name, n, s, epm, sr, st in rows:
+        sps = st / s
+        print(
+            f"| {name} | {n} | {s:.1f} | {epm:.1f} | {epm / ref_epm:.2f} | {sps:.1f} | "
+            f"{sps / ref_sps:.2f} | {sr:.2f} |"
+        )
     doc = {
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "jax": jax.__version__,
         "rows": [
-            dict(zip(("pipeline", "episodes", "seconds", "episodes_per_min", "sr"), r, strict=True))
+            dict(
+                zip(
+                    ("pipeline", "episodes", "seconds", "episodes_per_min", "sr", "steps"),
+                    r,
+                    strict=True,
+                )
+            )
             for r in rows
         ],
         "load_average": os.getloadavg(),
