@@ -423,15 +423,29 @@ def disk_footprint(radius_cells: int) -> jax.Array:
 
 
 def dilate(mask: jax.Array, radius_cells: int) -> jax.Array:
-    """Binary dilation of ``mask[..., S, S]`` by a disk of ``radius_cells`` (0: unchanged)."""
+    """Binary dilation of ``mask[..., S, S]`` by the disk :func:`disk_footprint` (0: unchanged).
+
+    A disk is a stack of horizontal segments: dilate the rows once per half-width, then OR the
+    row dilations shifted vertically. That is ~4r fused boolean passes; the equivalent float
+    convolution costs ~60 ms per 480 x 480 map on a CPU.
+    """
     r = int(radius_cells)
     if r <= 0:
         return mask
-    lead = mask.shape[:-2]
-    x = mask.reshape((-1, 1) + mask.shape[-2:]).astype(jnp.float32)
-    k = disk_footprint(r).astype(jnp.float32)[None, None]
-    y = jax.lax.conv_general_dilated(x, k, (1, 1), [(r, r), (r, r)])
-    return (y > 0.5).reshape(lead + mask.shape[-2:])
+    h, w = mask.shape[-2:]
+    d = np.arange(-r, r + 1, dtype=np.float32)  # disk_footprint, static in numpy
+    foot = (d[:, None] ** 2 + d[None, :] ** 2) <= np.float32((r + 1e-6) ** 2)
+    half = [int(np.flatnonzero(foot[dy + r]).max()) - r for dy in range(-r, r + 1)]
+    padded = jnp.pad(mask, [(0, 0)] * (mask.ndim - 2) + [(r, r), (r, r)])
+    rows = [padded]
+    for k in range(1, max(half) + 1):
+        # the padding is >= r wide, so a roll by k <= r never wraps a set cell around
+        shifted = jnp.roll(padded, k, axis=-1) | jnp.roll(padded, -k, axis=-1)
+        rows.append(rows[-1] | shifted)
+    out = jnp.zeros_like(mask)
+    for dy, hw in zip(range(-r, r + 1), half, strict=True):
+        out = out | rows[hw][..., r + dy : r + dy + h, r : r + w]
+    return out
 
 
 def traversable(

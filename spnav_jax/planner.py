@@ -35,7 +35,6 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from spnav_jax import mapping
 from spnav_jax.camera import DEFAULT_MAX_DEPTH_M, Camera, depth_to_points
@@ -304,39 +303,11 @@ def _mark_collision(collision, pose: Pose2D, config: PlannerConfig):
     return jax.lax.dynamic_update_slice(collision, win | patch, (r0, c0))
 
 
-def _dilate_disk(mask: jax.Array, radius_cells: int) -> jax.Array:
-    """``mapping.dilate`` (same disk footprint) by shifted ORs instead of a convolution.
-
-    A disk is a stack of horizontal segments: dilate the rows by each half-width once, then OR
-    the row-dilations shifted vertically. ~4r cheap fused boolean ops instead of a (2r + 1)^2
-    float convolution (which is ~60 ms per 480 x 480 map on a CPU).
-    """
-    r = int(radius_cells)
-    if r <= 0:
-        return mask
-    h, w = mask.shape[-2:]
-    d = np.arange(-r, r + 1, dtype=np.float32)  # mapping.disk_footprint, in numpy (static)
-    foot = (d[:, None] ** 2 + d[None, :] ** 2) <= np.float32((r + 1e-6) ** 2)
-    half = [int(np.flatnonzero(foot[dy + r]).max()) - r for dy in range(-r, r + 1)]
-    pad = [(0, 0)] * (mask.ndim - 2) + [(r, r), (r, r)]
-    m = jnp.pad(mask, pad)
-    rows = [m]
-    for k in range(1, max(half) + 1):
-        shifted = jnp.roll(m, k, axis=-1) | jnp.roll(m, -k, axis=-1)  # pad >= r: no wrap-around
-        rows.append(rows[-1] | shifted)
-    out = jnp.zeros_like(mask)
-    for dy, hw in zip(range(-r, r + 1), half, strict=True):
-        out = out | rows[hw][..., r + dy : r + dy + h, r : r + w]
-    return out
-
-
 def _traversable(map_state: mapping.MapState, config: PlannerConfig) -> jax.Array:
-    """Same cells as ``mapping.traversable`` (tested equal), with the fast dilation."""
-    mc = config.map
-    r = math.ceil(config.agent_radius_m / mc.resolution - 1e-9)
-    blocked = _dilate_disk(mapping.obstacle(map_state, mc), r)
-    known = jnp.ones_like(blocked) if config.unknown_is_free else map_state.explored
-    return ~blocked & known
+    """``mapping.traversable`` with the planner's agent radius and unknown-cell rule."""
+    return mapping.traversable(
+        map_state, config.map, config.agent_radius_m, unknown_is_free=config.unknown_is_free
+    )
 
 
 def _free_around_agent(trav, blocked, pose: Pose2D, config: PlannerConfig):

@@ -280,14 +280,22 @@ def test_batched_equals_looped_and_no_recompilation():
     assert pl.plan_step_jit._cache_size() == n_step
 
 
-def test_fast_traversable_equals_mapping_traversable():
+def test_planner_traversable_matches_scipy_disk_dilation():
+    from scipy import ndimage
+
     rng = np.random.default_rng(5)
     occ = rng.random((SIZE, SIZE)) < 0.03
     occ[0, :5] = occ[-1, -3:] = occ[:, 0] = True  # touching the borders
     ms = map_state_from_occupancy(occ)
-    ms = ms._replace(explored=jnp.asarray(rng.random((SIZE, SIZE)) < 0.8))
+    explored = rng.random((SIZE, SIZE)) < 0.8
+    ms = ms._replace(explored=jnp.asarray(explored))
+    obstacle = np.asarray(mapping.obstacle(ms, MAPCFG))
     for radius in (0.0, 0.05, 0.18, 0.3):
+        r = int(np.ceil(radius / MAPCFG.resolution - 1e-9))
+        d = np.arange(-r, r + 1)
+        disk = (d[:, None] ** 2 + d[None, :] ** 2) <= r * r
+        blocked = ndimage.binary_dilation(obstacle, structure=disk) if r else obstacle
         for unknown_free in (True, False):
             cfg = pl.PlannerConfig(map=MAPCFG, agent_radius_m=radius, unknown_is_free=unknown_free)
-            ref = mapping.traversable(ms, MAPCFG, radius, unknown_free)
-            np.testing.assert_array_equal(np.asarray(pl._traversable(ms, cfg)), np.asarray(ref))
+            ref = ~blocked & (True if unknown_free else explored)
+            np.testing.assert_array_equal(np.asarray(pl._traversable(ms, cfg)), ref)
