@@ -567,13 +567,15 @@ def train(
     progress: bool = False,
     extra_meta: dict | None = None,
     stop_after_epochs: int | None = None,
+    init_from: str | Path | None = None,
 ) -> dict:
     """Train, checkpointing into ``out_dir`` after every epoch; returns the final metrics dict.
 
     The run is deterministic for ``cfg.seed`` (single-threaded torch kernels aside). With
     ``resume``, continues from ``out_dir/train_state.pt`` (same data and settings expected).
-    ``stop_after_epochs`` ends this call after that many epochs (the schedule still spans
-    ``cfg.epochs``); ``max_minutes`` ends it mid-epoch, saving that epoch as done.
+    ``init_from`` starts from a checkpoint directory's weights (a fresh optimiser and schedule:
+    fine-tuning, or a warm restart). ``stop_after_epochs`` ends this call after that many epochs
+    (the schedule still spans them all); ``max_minutes`` ends it mid-epoch, saving that epoch.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -585,6 +587,11 @@ def train(
             f"data loaded at {train_set.images.shape[1]} px but the model takes "
             f"{model.config.image_size} px"
         )
+    if init_from is not None:
+        from safetensors.torch import load_file
+
+        model.load_state_dict(load_file(str(Path(init_from) / "model.safetensors")))
+        log.info("initialised from %s", init_from)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     gen = torch.Generator().manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
@@ -689,6 +696,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--lr", type=float, default=TrainConfig.lr)
     p.add_argument("--seed", type=int, default=TrainConfig.seed)
     p.add_argument("--resume", action="store_true", help="continue from OUT/train_state.pt")
+    p.add_argument(
+        "--init", default=None, help="start from this checkpoint's weights (fresh schedule)"
+    )
     p.add_argument("--max-minutes", type=float, default=None, help="stop (and save) after M min")
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
     p.add_argument("--image-size", type=int, default=NaviPointLiteConfig.image_size)
@@ -757,6 +767,7 @@ def main(argv: list[str] | None = None) -> int:
         args.max_minutes,
         progress=True,
         extra_meta=extra,
+        init_from=args.init,
     )
     print(json.dumps(metrics, indent=2))
     return 0
