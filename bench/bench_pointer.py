@@ -132,6 +132,8 @@ def qa_part(qa_dir: Path, checkpoint: Path | None, limit: int | None, seed: int)
     out["latency_ms"] = {
         "navipoint-lite_median": 1e3 * float(np.median(lo)),
         "navipoint-lite_p95": 1e3 * float(np.percentile(lo, 95)),
+        # The minimum is the least load-sensitive figure on a shared machine.
+        "navipoint-lite_min": 1e3 * float(np.min(lo)),
         "image-centre_median": 1e3 * float(np.median(lc)),
         "budget": 50.0,
     }
@@ -149,8 +151,9 @@ def print_qa(res: dict) -> None:
     lat = res["latency_ms"]
     print(
         f"latency per image: NaviPoint-lite {lat['navipoint-lite_median']:.1f} ms median "
-        f"(p95 {lat['navipoint-lite_p95']:.1f}), image centre {lat['image-centre_median']:.3f} ms; "
-        f"budget 50 ms -> {50.0 / lat['navipoint-lite_median']:.1f}x under"
+        f"(p95 {lat['navipoint-lite_p95']:.1f}, min {lat['navipoint-lite_min']:.1f}), image centre "
+        f"{lat['image-centre_median']:.3f} ms; budget 50 ms / median = "
+        f"{50.0 / lat['navipoint-lite_median']:.2f}"
     )
 
 
