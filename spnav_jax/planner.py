@@ -9,11 +9,17 @@ One step, for one episode (vmap / lax.map it for a batch, see :func:`plan_batch`
    free) minus the collision layer, optionally on a coarser planning grid (``downsample``: a
    coarse cell is traversable when all its fine cells are). Within agent_radius of the agent,
    every cell that is not itself an obstacle or a collision is traversable, and the agent's own
-   cell always is, so an obstacle dilated onto the agent cannot trap it.
+   cell always is, so an obstacle dilated onto the agent cannot trap it. When the goal is
+   unreachable on that grid, steps 2-4 are redone with obstacles dilated by only
+   ``fallback_radius_m`` (a ``lax.cond``: free when the goal is reachable): map obstacle cells
+   overshoot their boxes by up to a cell on each side, which can close a door the simulated
+   agent fits through; a door that really is too narrow is then found by failed MoveAheads.
 3. Goal: a traversable goal cell is the single source (distance 0). A goal inside an obstacle is
    snapped: every traversable cell within ``snap_radius_m`` of the goal point becomes a source,
-   offset by its Euclidean distance to the goal, so the field leads to the reachable free cell
-   that minimises (distance to the goal + path length).
+   offset by ``snap_weight`` times its Euclidean distance to the goal, so the field leads to the
+   reachable free cell that minimises (snap_weight * distance to the goal point + path length):
+   with the default weight that is, up to a detour of snap_weight metres per metre gained, the
+   reachable cell nearest the goal *point* (not the one nearest the agent).
 4. Distance field (:func:`spnav_jax.eikonal.distance_sweep`, scikit-fmm's order-1 scheme).
 5. Waypoint: the cell with the smallest field value within ``step_m`` of the agent.
 6. Eq. 8: the waypoint's angle relative to the heading (theta counter-clockwise, so a positive
@@ -23,7 +29,17 @@ One step, for one episode (vmap / lax.map it for a batch, see :func:`plan_batch`
    oscillate left-right when replanning shifts the waypoint.
 7. Done inside ``stop_radius_m`` of the goal point (below the 1.0 m success radius), or when a
    snapped goal's nearest reachable cell is reached, or with a status when the goal is invalid or
-   unreachable.
+   unreachable. No-progress rule: the state keeps the smallest distance to the goal point so far
+   and the steps since it last shrank by ``progress_m``; after ``stall_steps`` such steps within
+   ``stall_radius_m`` of the goal the agent is as close as it will get (blocked moves / turns /
+   moving back around furniture the goal lies in) and stops with STATUS_REACHED_NEAREST.
+
+Agent radius: the simulator blocks a disc of 0.18 m, but a box's map footprint already reaches
+up to one cell (0.05 m) beyond the box (a cell is an obstacle when any depth point of the box
+lies in it), so the default dilation is 0.15 m (3 cells): 0.15 + one cell covers the sim's
+radius, while ceil(0.18 / 0.05) = 4 cells (0.2 m + a cell) closed gaps the scene generator
+keeps open for a 0.18 m agent and pushed snapped goals away from their objects. What the map
+misses, a failed MoveAhead marks in the collision layer.
 """
 
 from __future__ import annotations
@@ -90,11 +106,17 @@ class PlannerConfig:
 
     Attributes:
       map: the MapConfig of the maps planned on.
-      agent_radius_m: obstacles are dilated by this much.
+      agent_radius_m: obstacles are dilated by ``ceil(agent_radius_m / resolution)`` cells
+        (0.15 m: see the module docstring for why not the sim's 0.18 m).
       stop_radius_m: Done within this Euclidean distance of the goal point.
       step_m, turn_deg: the MoveAhead step and the Rotate angle of the environment.
       forward_tolerance_deg: |relative angle| below this moves ahead (eq. 8).
       snap_radius_m: a goal inside an obstacle is snapped to free cells within this distance.
+      snap_weight: metres of path worth one metre closer to a snapped goal point (>= 1; large:
+        the reachable cell nearest the goal point wins).
+      stall_steps, progress_m, stall_radius_m: the no-progress rule (module docstring, 7).
+      fallback_radius_m: when the goal is unreachable at agent_radius_m, plan with obstacles
+        dilated by this (smaller) radius instead (None: no fallback; UNREACHABLE at once).
       collision_length_m, collision_half_width_m: the patch ahead of the agent marked blocked
         after a failed MoveAhead (along the heading from the agent, and to each side).
       moved_epsilon_m: a MoveAhead that moved the agent less than this counts as blocked.
@@ -104,12 +126,17 @@ class PlannerConfig:
     """
 
     map: mapping.MapConfig = mapping.MapConfig()
-    agent_radius_m: float = 0.18
+    agent_radius_m: float = 0.15
     stop_radius_m: float = 0.75
     step_m: float = 0.25
     turn_deg: float = 30.0
     forward_tolerance_deg: float = 15.0
     snap_radius_m: float = 1.5
+    snap_weight: float = 4.0
+    stall_steps: int = 12
+    progress_m: float = 0.1
+    stall_radius_m: float = 0.95
+    fallback_radius_m: float | None = 0.05
     collision_length_m: float = 0.25
     collision_half_width_m: float = 0.18
     moved_epsilon_m: float = 0.02
@@ -132,10 +159,19 @@ class PlannerConfig:
             "snap_radius_m",
             "collision_length_m",
             "collision_half_width_m",
+            "progress_m",
+            "stall_radius_m",
         ):
             v = getattr(self, name)
             if not (v > 0 and math.isfinite(v)):
                 raise ValueError(f"{name} must be finite and > 0, got {v}")
+        fb = self.fallback_radius_m
+        if fb is not None and not (fb >= 0 and math.isfinite(fb)):
+            raise ValueError(f"fallback_radius_m must be None or finite and >= 0, got {fb}")
+        if not (self.snap_weight >= 1 and math.isfinite(self.snap_weight)):
+            raise ValueError(f"snap_weight must be finite and >= 1, got {self.snap_weight}")
+        if int(self.stall_steps) != self.stall_steps or self.stall_steps < 1:
+            raise ValueError(f"stall_steps must be a positive integer, got {self.stall_steps}")
         if int(self.downsample) != self.downsample or self.downsample < 1:
             raise ValueError(f"downsample must be a positive integer, got {self.downsample}")
         if self.map.size % self.downsample:
@@ -160,12 +196,16 @@ class PlannerState(NamedTuple):
       prev_pose: the pose at the previous step.
       prev_action: int32 action taken at the previous step (-1 before the first).
       steps: int32 number of plan_step calls so far.
+      best_euclid: float32 smallest distance to the goal point seen (+inf before the first).
+      stall: int32 steps since best_euclid last shrank by progress_m.
     """
 
     collision: jax.Array
     prev_pose: Pose2D
     prev_action: jax.Array
     steps: jax.Array
+    best_euclid: jax.Array
+    stall: jax.Array
 
 
 class GoalPoint(NamedTuple):
@@ -185,7 +225,8 @@ class PlanInfo(NamedTuple):
       waypoint_x, waypoint_z: world position of the chosen waypoint (the agent's own cell
         centre when there is none).
       relative_angle: radians from the heading to the waypoint (positive: to the left).
-      geodesic_m: field value at the agent's cell (+inf when unreachable).
+      geodesic_m: field value at the agent's cell (+inf when unreachable; for a snapped goal it
+        includes the source offset snap_weight * distance to the goal point).
       euclidean_m: straight-line distance from the agent to the goal point.
       collided: the previous MoveAhead was found blocked at this step.
       converged: the eikonal solve converged.
@@ -210,6 +251,8 @@ def init_planner(config: PlannerConfig) -> PlannerState:
         prev_pose=Pose2D(zero, zero, zero),
         prev_action=jnp.int32(-1),
         steps=jnp.int32(0),
+        best_euclid=jnp.float32(jnp.inf),
+        stall=jnp.int32(0),
     )
 
 
@@ -339,6 +382,37 @@ def _plan_grid(blocked_free: jax.Array, f: int) -> jax.Array:
     return jnp.all(blocked_free.reshape(p, f, p, f), axis=(1, 3))
 
 
+def _solve(radius_m, *, map_state, collision, pose: Pose2D, gx, gz, config: PlannerConfig):
+    """Steps 2-4 at dilation ``radius_m``: ``(field [P, P], converged, goal_free)``."""
+    mc = config.map
+    trav_fine = mapping.traversable(map_state, mc, radius_m, unknown_is_free=config.unknown_is_free)
+    trav_fine = _free_around_agent(
+        trav_fine & ~collision, mapping.obstacle(map_state, mc) | collision, pose, config
+    )
+    trav = _plan_grid(trav_fine, config.downsample)
+    p, res = config.plan_size, config.plan_resolution
+    x0, z0 = mc.origin_xz
+    a_r = jnp.clip(jnp.floor((pose.z - z0) / res), 0, p - 1).astype(jnp.int32)
+    a_c = jnp.clip(jnp.floor((pose.x - x0) / res), 0, p - 1).astype(jnp.int32)
+    trav = trav.at[a_r, a_c].set(True)
+
+    # Goal sources (snapping a goal that lies in an obstacle).
+    g_r = jnp.clip(jnp.floor((gz - z0) / res), 0, p - 1).astype(jnp.int32)
+    g_c = jnp.clip(jnp.floor((gx - x0) / res), 0, p - 1).astype(jnp.int32)
+    centres = z0 + (jnp.arange(p, dtype=jnp.float32) + 0.5) * res
+    centres_x = x0 + (jnp.arange(p, dtype=jnp.float32) + 0.5) * res
+    to_goal = jnp.hypot(centres[:, None] - gz, centres_x[None, :] - gx)
+    goal_free = trav[g_r, g_c]
+    cell_goal = jnp.zeros((p, p), jnp.bool_).at[g_r, g_c].set(True)
+    near = trav & (to_goal <= config.snap_radius_m)
+    sources = jnp.where(goal_free, cell_goal, near)
+    offsets = jnp.where(goal_free, 0.0, config.snap_weight * to_goal)
+    field, dinfo = distance_sweep(
+        trav, sources, res, config.max_iters, return_info=True, source_values=offsets
+    )
+    return field, dinfo.converged, goal_free
+
+
 def plan_step(
     planner_state: PlannerState,
     map_state: mapping.MapState,
@@ -373,36 +447,24 @@ def plan_step(
         planner_state.collision,
     )
 
-    # 2. Traversable, on the planning grid.
-    trav_fine = _traversable(map_state, config)
-    trav_fine = _free_around_agent(
-        trav_fine & ~collision, mapping.obstacle(map_state, mc) | collision, pose, config
-    )
-    trav = _plan_grid(trav_fine, config.downsample)
+    # 2.-4. Traversable, goal sources and distance field; with a narrower dilation when the
+    # goal is unreachable at agent_radius_m (a gap the map's obstacle cells closed).
     p, res = config.plan_size, config.plan_resolution
     x0, z0 = mc.origin_xz
     a_r = jnp.clip(jnp.floor((pose.z - z0) / res), 0, p - 1).astype(jnp.int32)
     a_c = jnp.clip(jnp.floor((pose.x - x0) / res), 0, p - 1).astype(jnp.int32)
-    trav = trav.at[a_r, a_c].set(True)
-
-    # 3. Goal sources (snapping a goal that lies in an obstacle).
     gx = jnp.asarray(goal.x, jnp.float32)
     gz = jnp.asarray(goal.z, jnp.float32)
-    g_r = jnp.clip(jnp.floor((gz - z0) / res), 0, p - 1).astype(jnp.int32)
-    g_c = jnp.clip(jnp.floor((gx - x0) / res), 0, p - 1).astype(jnp.int32)
-    centres = z0 + (jnp.arange(p, dtype=jnp.float32) + 0.5) * res
-    centres_x = x0 + (jnp.arange(p, dtype=jnp.float32) + 0.5) * res
-    to_goal = jnp.hypot(centres[:, None] - gz, centres_x[None, :] - gx)
-    goal_free = trav[g_r, g_c]
-    cell_goal = jnp.zeros((p, p), jnp.bool_).at[g_r, g_c].set(True)
-    near = trav & (to_goal <= config.snap_radius_m)
-    sources = jnp.where(goal_free, cell_goal, near)
-    offsets = jnp.where(goal_free, 0.0, to_goal)
-
-    # 4. Distance field.
-    field, dinfo = distance_sweep(
-        trav, sources, res, config.max_iters, return_info=True, source_values=offsets
+    solve = functools.partial(
+        _solve, map_state=map_state, collision=collision, pose=pose, gx=gx, gz=gz, config=config
     )
+    field, converged, goal_free = solve(config.agent_radius_m)
+    if config.fallback_radius_m is not None and config.fallback_radius_m < config.agent_radius_m:
+        field, converged, goal_free = jax.lax.cond(
+            jnp.isfinite(field[a_r, a_c]),
+            lambda: (field, converged, goal_free),
+            lambda: solve(config.fallback_radius_m),
+        )
     here = field[a_r, a_c]
 
     # 5. Waypoint: the lowest field value within step_m of the agent (a local window).
@@ -430,7 +492,11 @@ def plan_step(
     euclid = jnp.hypot(gx - pose.x, gz - pose.z)
     reached = euclid <= config.stop_radius_m
     unreachable = ~jnp.isfinite(here)
-    nearest = ~goal_free & ~descends & ~unreachable
+    improved = euclid < planner_state.best_euclid - config.progress_m
+    best_euclid = jnp.where(improved, euclid, planner_state.best_euclid)
+    stall = jnp.where(improved, 0, planner_state.stall + 1).astype(jnp.int32)
+    stalled = (stall >= config.stall_steps) & (euclid <= config.stall_radius_m)
+    nearest = (~goal_free & ~descends & ~unreachable) | stalled
     valid = jnp.asarray(goal.valid, jnp.bool_)
     status = jnp.select(
         [~valid, reached, unreachable, nearest],
@@ -444,6 +510,8 @@ def plan_step(
         prev_pose=pose,
         prev_action=action,
         steps=planner_state.steps + 1,
+        best_euclid=best_euclid,
+        stall=stall,
     )
     info = PlanInfo(
         status=status,
@@ -453,7 +521,7 @@ def plan_step(
         geodesic_m=here,
         euclidean_m=euclid,
         collided=collided,
-        converged=dinfo.converged,
+        converged=converged,
     )
     return action, new_state, info
 

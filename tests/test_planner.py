@@ -130,6 +130,12 @@ def test_config_validation_and_hashable():
         pl.PlannerConfig(map=MAPCFG, downsample=5)
     with pytest.raises(ValueError, match="stop_radius_m"):
         pl.PlannerConfig(map=MAPCFG, stop_radius_m=0.0)
+    with pytest.raises(ValueError, match="snap_weight"):
+        pl.PlannerConfig(map=MAPCFG, snap_weight=0.5)
+    with pytest.raises(ValueError, match="stall_steps"):
+        pl.PlannerConfig(map=MAPCFG, stall_steps=0)
+    with pytest.raises(ValueError, match="fallback_radius_m"):
+        pl.PlannerConfig(map=MAPCFG, fallback_radius_m=-0.1)
 
 
 # ----------------------------------------------------------------------------- goal lifting
@@ -299,3 +305,87 @@ def test_planner_traversable_matches_scipy_disk_dilation():
             cfg = pl.PlannerConfig(map=MAPCFG, agent_radius_m=radius, unknown_is_free=unknown_free)
             ref = ~blocked & (True if unknown_free else explored)
             np.testing.assert_array_equal(np.asarray(pl._traversable(ms, cfg)), ref)
+
+
+# ----------------------------------------------------------------------------- regressions
+def test_default_radius_keeps_open_a_door_a_sim_agent_fits():
+    # A 0.40 m door (8 cells): a 0.18 m disc passes (0.2 m to each jamb). Dilating by
+    # ceil(0.18 / 0.05) = 4 cells closed it (the old default); the default 0.15 m keeps it open.
+    occ = walls((46, 50, 0, 44), (46, 50, 52, SIZE))
+    start, goal = (2.4, 1.0, math.radians(90)), (2.4, 4.0)
+    sim_true = KinematicSim(occ, radius=0.18)
+    ms = map_state_from_occupancy(occ)
+    g = pl.GoalPoint(jnp.float32(goal[0]), jnp.float32(goal[1]), jnp.bool_(True), jnp.int32(0))
+    old = pl.PlannerConfig(map=MAPCFG, agent_radius_m=0.18, fallback_radius_m=None)
+    _, _, info = pl.plan_step_jit(pl.init_planner(old), ms, Pose2D.create(*start), g, old)
+    assert int(info.status) == pl.STATUS_UNREACHABLE
+    pose, state = start, pl.init_planner(CFG)
+    for _ in range(60):
+        a, state, info = pl.plan_step_jit(state, ms, Pose2D.create(*pose), g, CFG)
+        if int(a) == pl.DONE:
+            break
+        pose = sim_true.step(pose, int(a))
+    assert int(info.status) == pl.STATUS_REACHED
+    assert math.hypot(pose[0] - goal[0], pose[1] - goal[1]) <= CFG.stop_radius_m
+
+
+def test_snapped_goal_goes_to_the_free_side_nearest_the_goal_point():
+    # A 1.8 x 1.3 m bed; the goal (a pillow) lies 0.05 m inside its far edge. The near side's
+    # free cells are ~1.4 m from the goal: with path length and goal distance weighed 1:1 the
+    # agent stopped there (a miss); snap_weight makes it walk around to the far side.
+    occ = walls((30, 56, 30, 66))
+    start, goal = (2.4, 0.6, math.radians(90)), (2.4, 2.75)
+    pose, actions, infos, _ = rollout(occ, occ, start, goal)
+    assert actions[-1] == pl.DONE
+    assert math.hypot(pose[0] - goal[0], pose[1] - goal[1]) <= CFG.stop_radius_m
+    one = pl.PlannerConfig(map=MAPCFG, snap_weight=1.0)
+    pose1, actions1, infos1, _ = rollout(occ, occ, start, goal, config=one)
+    assert int(infos1[-1].status) == pl.STATUS_REACHED_NEAREST
+    assert math.hypot(pose1[0] - goal[0], pose1[1] - goal[1]) > 1.0
+
+
+def test_no_progress_near_goal_ends_with_reached_nearest():
+    # The goal sits on a table the map does not show: blocked moves, turns and moves back
+    # around it never get within stop_radius; the no-progress rule stops within 1.0 m.
+    empty = walls()
+    truth = walls((36, 60, 36, 60))
+    start, goal = (2.4, 0.8, math.radians(90)), (2.4, 2.4)
+    pose, actions, infos, state = rollout(empty, truth, start, goal, max_steps=150)
+    assert actions[-1] == pl.DONE and int(infos[-1].status) == pl.STATUS_REACHED_NEAREST
+    assert math.hypot(pose[0] - goal[0], pose[1] - goal[1]) <= CFG.stall_radius_m + 1e-6
+    assert int(state.stall) >= CFG.stall_steps
+    never = pl.PlannerConfig(map=MAPCFG, stall_steps=10_000)
+    _, actions_n, _, _ = rollout(empty, truth, start, goal, max_steps=150, config=never)
+    assert actions_n[-1] != pl.DONE, "the no-progress case should cycle without the rule"
+
+
+def test_stall_counter_resets_on_progress():
+    ms = map_state_from_occupancy(walls())
+    goal = pl.GoalPoint(jnp.float32(2.4), jnp.float32(4.0), jnp.bool_(True), jnp.int32(0))
+    st = pl.init_planner(CFG)
+    _, st, _ = pl.plan_step_jit(st, ms, Pose2D.create(2.4, 1.0, 0.0), goal, CFG)
+    assert int(st.stall) == 0 and abs(float(st.best_euclid) - 3.0) < 1e-5
+    _, st, _ = pl.plan_step_jit(st, ms, Pose2D.create(2.4, 1.05, 0.0), goal, CFG)
+    assert int(st.stall) == 1  # 0.05 m < progress_m
+    _, st, _ = pl.plan_step_jit(st, ms, Pose2D.create(2.4, 1.25, 0.0), goal, CFG)
+    assert int(st.stall) == 0 and abs(float(st.best_euclid) - 2.75) < 1e-5
+
+
+def test_unreachable_goal_replans_with_the_fallback_radius():
+    # A 0.30 m door (6 cells) is closed at the 0.15 m dilation; a 0.12 m agent fits through.
+    occ = walls((46, 50, 0, 45), (46, 50, 51, SIZE))
+    start, goal = (2.4, 1.0, math.radians(90)), (2.4, 4.0)
+    ms = map_state_from_occupancy(occ)
+    g = pl.GoalPoint(jnp.float32(goal[0]), jnp.float32(goal[1]), jnp.bool_(True), jnp.int32(0))
+    none = pl.PlannerConfig(map=MAPCFG, fallback_radius_m=None)
+    _, _, info = pl.plan_step_jit(pl.init_planner(none), ms, Pose2D.create(*start), g, none)
+    assert int(info.status) == pl.STATUS_UNREACHABLE
+    sim_true = KinematicSim(occ, radius=0.12)
+    pose, state = start, pl.init_planner(CFG)
+    for _ in range(60):
+        a, state, info = pl.plan_step_jit(state, ms, Pose2D.create(*pose), g, CFG)
+        if int(a) == pl.DONE:
+            break
+        pose = sim_true.step(pose, int(a))
+    assert int(info.status) == pl.STATUS_REACHED
+    assert math.hypot(pose[0] - goal[0], pose[1] - goal[1]) <= CFG.stop_radius_m
