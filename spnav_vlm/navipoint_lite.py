@@ -40,7 +40,6 @@ __all__ = [
     "NaviPointLite",
     "NaviPointLitePointer",
     "TextFeaturizer",
-    "BatchedMiniLM",
     "default_checkpoint_dir",
     "goal_phrase",
     "parse_relation",
@@ -167,43 +166,6 @@ def swap_left_right(text: str) -> str:
     return _LR_RE.sub(sub, text)
 
 
-class BatchedMiniLM:
-    """The packaged MiniLM (as :class:`spnav_vlm.embeddings.MiniLMEncoder`), encoding the texts
-    it has not seen in batches: ``list[str] -> [N, 384]`` float32, L2-normalised, memoised.
-
-    Encoding tens of thousands of training phrases one call at a time took minutes.
-    """
-
-    def __init__(self, model_path=None, device: str = "cpu", batch_size: int = 256) -> None:
-        from sentence_transformers import SentenceTransformer
-
-        from spnav_vlm.embeddings import default_model_path
-
-        path = Path(model_path) if model_path is not None else default_model_path()
-        if not path.exists():
-            raise FileNotFoundError(f"sentence-embedding model not found at {path}")
-        self._model = SentenceTransformer(str(path), device=device)
-        self.batch_size = int(batch_size)
-        self._memo: dict[str, np.ndarray] = {}
-
-    def __call__(self, texts) -> np.ndarray:
-        if isinstance(texts, str):
-            raise TypeError("BatchedMiniLM takes a list of texts, got a single str")
-        new = sorted({str(t) for t in texts} - self._memo.keys())
-        if new:
-            vecs = self._model.encode(
-                new,
-                batch_size=self.batch_size,
-                normalize_embeddings=True,
-                convert_to_numpy=True,
-                show_progress_bar=False,
-            ).astype(np.float32)
-            self._memo.update(zip(new, vecs, strict=True))
-        if len(texts) == 0:
-            return np.zeros((0, EMBED_DIM), np.float32)
-        return np.stack([self._memo[str(t)] for t in texts])
-
-
 class TextFeaturizer:
     """Goal phrase -> conditioning vector ``[2 * 384 + len(RELATIONS) + 1 + len(GOAL_KINDS)]``.
 
@@ -216,7 +178,7 @@ class TextFeaturizer:
     Args:
       encoder: a callable ``list[str] -> [N, 384]`` (e.g. a
         :class:`spnav_vlm.embeddings.MiniLMEncoder`); None loads the packaged MiniLM
-        (:class:`BatchedMiniLM`) lazily on first use.
+        (:class:`spnav_vlm.embeddings.MiniLMEncoder`) lazily on first use.
     """
 
     dim = 2 * EMBED_DIM + len(RELATIONS) + 1 + len(GOAL_KINDS)
@@ -227,7 +189,9 @@ class TextFeaturizer:
     @property
     def encoder(self):
         if self._encoder is None:
-            self._encoder = BatchedMiniLM()
+            from spnav_vlm.embeddings import MiniLMEncoder
+
+            self._encoder = MiniLMEncoder()
         return self._encoder
 
     def __call__(self, texts: list[str], kinds: list[str]) -> np.ndarray:
