@@ -27,8 +27,9 @@ One step, for one episode (vmap / lax.map it for a batch, see :func:`plan_batch`
    towards it the shorter way (never more than 180 degrees). Hysteresis: right after a turn,
    a reversal to the other side within one turn step moves ahead instead, so the agent does not
    oscillate left-right when replanning shifts the waypoint.
-7. Done inside ``stop_radius_m`` of the goal point (below the 1.0 m success radius), or when a
-   snapped goal's nearest reachable cell is reached, or with a status when the goal is invalid or
+7. Done inside ``stop_radius_m`` of the goal point (below the 1.0 m success radius; for a
+   snapped goal ``snapped_stop_radius_m``), or when a snapped goal's nearest reachable cell is
+   reached, or with a status when the goal is invalid or
    unreachable. No-progress rule: the state keeps the smallest distance to the goal point so far
    and the steps since it last shrank by ``progress_m``; after ``stall_steps`` such steps within
    ``stall_radius_m`` of the goal the agent is as close as it will get (blocked moves / turns /
@@ -109,6 +110,9 @@ class PlannerConfig:
       agent_radius_m: obstacles are dilated by ``ceil(agent_radius_m / resolution)`` cells
         (0.15 m: see the module docstring for why not the sim's 0.18 m).
       stop_radius_m: Done within this Euclidean distance of the goal point.
+      snapped_stop_radius_m: the same for a goal inside an obstacle (a pointed object: its
+        surface point is nearer than the centre the success radius is measured from); the
+        agent otherwise stops at the snapped goal's nearest reachable cell (REACHED_NEAREST).
       step_m, turn_deg: the MoveAhead step and the Rotate angle of the environment.
       forward_tolerance_deg: |relative angle| below this moves ahead (eq. 8).
       snap_radius_m: a goal inside an obstacle is snapped to free cells within this distance.
@@ -137,6 +141,7 @@ class PlannerConfig:
     progress_m: float = 0.1
     stall_radius_m: float = 0.95
     fallback_radius_m: float | None = 0.05
+    snapped_stop_radius_m: float = 0.5
     collision_length_m: float = 0.25
     collision_half_width_m: float = 0.18
     moved_epsilon_m: float = 0.02
@@ -161,6 +166,7 @@ class PlannerConfig:
             "collision_half_width_m",
             "progress_m",
             "stall_radius_m",
+            "snapped_stop_radius_m",
         ):
             v = getattr(self, name)
             if not (v > 0 and math.isfinite(v)):
@@ -490,7 +496,9 @@ def plan_step(
 
     # 6. Stop rules.
     euclid = jnp.hypot(gx - pose.x, gz - pose.z)
-    reached = euclid <= config.stop_radius_m
+    # A snapped goal point lies on an object's surface, nearer than its centre: go closer.
+    stop_radius = jnp.where(goal_free, config.stop_radius_m, config.snapped_stop_radius_m)
+    reached = euclid <= stop_radius
     unreachable = ~jnp.isfinite(here)
     improved = euclid < planner_state.best_euclid - config.progress_m
     best_euclid = jnp.where(improved, euclid, planner_state.best_euclid)

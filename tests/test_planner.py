@@ -210,7 +210,8 @@ def test_goal_inside_obstacle_is_snapped():
     pose, actions, infos, _ = rollout(occ, occ, start, goal)
     assert actions[-1] == pl.DONE
     assert int(infos[-1].status) in (pl.STATUS_REACHED, pl.STATUS_REACHED_NEAREST)
-    assert math.hypot(pose[0] - goal[0], pose[1] - goal[1]) < 1.0
+    # Not at stop_radius_m (0.75): on to the nearest reachable cell, 0.4 + 0.15 + ~a cell away.
+    assert math.hypot(pose[0] - goal[0], pose[1] - goal[1]) < 0.7
 
 
 def test_unreachable_and_invalid_goal_statuses():
