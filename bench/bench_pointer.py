@@ -28,40 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from spnav_jax.eval.protocols import GoalDescription, PointResult
-
-
-class CentrePointer:
-    """Points at the image centre."""
-
-    name = "image-centre"
-
-    def __call__(self, rgb: np.ndarray, goal: GoalDescription) -> PointResult:
-        h, w = rgb.shape[:2]
-        return PointResult(np.array([[w / 2.0, h / 2.0]], np.float32))
-
-
-class RandomFloorPointer:
-    """A uniformly random visible floor pixel (from ground-truth segmentation and depth)."""
-
-    needs_context = True
-    name = "random-floor"
-
-    def __init__(self, seed: int = 0) -> None:
-        self.rng = np.random.default_rng(seed)
-
-    def __call__(self, rgb, goal, *, context=None) -> PointResult:
-        from spnav_jax.eval.pointers import FLOOR_MAX_M, lift_pixels
-
-        if context is None:
-            raise ValueError("RandomFloorPointer needs a PointerContext (run it in the runner)")
-        xyz, valid = lift_pixels(context.depth, context.camera, context.pose)
-        floor = valid & (np.asarray(context.seg) == 0) & (xyz[..., 1] < FLOOR_MAX_M)
-        vv, uu = np.nonzero(floor)
-        if len(vv) == 0:
-            return PointResult.failed("not_found")
-        i = int(self.rng.integers(len(vv)))
-        return PointResult(np.array([[uu[i] + 0.5, vv[i] + 0.5]], np.float32))
+from spnav_jax.eval.pointers import CentrePointer, RandomFloorPointer
+from spnav_jax.eval.protocols import GoalDescription
 
 
 def _machine() -> str:

@@ -22,7 +22,7 @@ from pathlib import Path
 
 log = logging.getLogger("spnav")
 
-LOCAL_POINTERS = ("oracle", "parsed-oracle")
+LOCAL_POINTERS = ("oracle", "parsed-oracle", "centre", "random-floor")
 
 
 class CLIError(Exception):
@@ -64,6 +64,10 @@ def make_pointer(name: str):
         return pointers.OraclePointer()
     if name == "parsed-oracle":
         return pointers.ParsedOraclePointer()
+    if name == "centre":
+        return pointers.CentrePointer()
+    if name == "random-floor":
+        return pointers.RandomFloorPointer()
     if name not in pointer_names():
         raise CLIError(f"unknown pointer {name!r}; choose from: {', '.join(pointer_names())}")
     from spnav_vlm import registry

@@ -38,6 +38,8 @@ __all__ = [
     "PointerContext",
     "OraclePointer",
     "ParsedOraclePointer",
+    "CentrePointer",
+    "RandomFloorPointer",
     "call_pointer",
     "lift_pixels",
     "area_centre",
@@ -240,3 +242,38 @@ class ParsedOraclePointer:
             return PointResult.failed("not_found")
         centre = area_centre(ref, relation, context.pose, self.relation_config)
         return _pixel_nearest(area, xyz, centre)
+
+
+class CentrePointer:
+    """The naive baseline of the Table 3 ablation: always the image centre."""
+
+    name = "centre"
+
+    def __call__(self, rgb: np.ndarray, goal: GoalDescription) -> PointResult:
+        h, w = np.shape(rgb)[:2]
+        return PointResult(np.array([[w / 2.0, h / 2.0]], np.float32))
+
+
+class RandomFloorPointer:
+    """The other naive baseline: a uniformly random visible floor pixel (ground-truth seg/depth).
+
+    Draws from its own ``numpy`` Generator, so a run is reproducible for a seed and an episode
+    order.
+    """
+
+    needs_context = True
+    name = "random-floor"
+
+    def __init__(self, seed: int = 0) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def __call__(self, rgb, goal, *, context: PointerContext | None = None) -> PointResult:
+        if context is None:
+            raise ValueError("RandomFloorPointer needs a PointerContext (run it in the runner)")
+        xyz, valid = lift_pixels(context.depth, context.camera, context.pose)
+        floor = valid & (np.asarray(context.seg) == 0) & (xyz[..., 1] < FLOOR_MAX_M)
+        vv, uu = np.nonzero(floor)
+        if len(vv) == 0:
+            return PointResult.failed("not_found")
+        i = int(self.rng.integers(len(vv)))
+        return PointResult(np.array([[uu[i] + 0.5, vv[i] + 0.5]], np.float32))

@@ -132,3 +132,22 @@ def test_area_centre_lies_in_the_area(relation):
     c = P.area_centre(sofa, relation, pose, rel.RelationConfig())
     assert rel.area_mask(np.array(c), sofa, relation, pose, rel.RelationConfig())
     assert P.area_centre(sofa, "near", pose, rel.RelationConfig()) == (2.0, 0.0)
+
+
+def test_centre_pointer_points_at_the_image_centre(ctx):
+    res = P.CentrePointer()(np.zeros((72, 96, 3), np.uint8), GoalDescription(kind="area"))
+    np.testing.assert_allclose(res.points_uv, [[48.0, 36.0]])
+
+
+def test_random_floor_pointer_is_seeded_and_on_the_floor(ctx):
+    goal = GoalDescription(kind="area")
+    rgb = np.zeros((72, 96, 3), np.uint8)
+    a = P.RandomFloorPointer(3)(rgb, goal, context=ctx).points_uv
+    b = P.RandomFloorPointer(3)(rgb, goal, context=ctx).points_uv
+    np.testing.assert_array_equal(a, b)
+    pointer = P.RandomFloorPointer(0)
+    for _ in range(20):
+        u, v = pointer(rgb, goal, context=ctx).points_uv[0]
+        assert ctx.seg[int(v), int(u)] == 0  # never on an object
+    with pytest.raises(ValueError, match="PointerContext"):
+        pointer(rgb, goal)
