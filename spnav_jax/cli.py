@@ -373,12 +373,9 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("--port", type=int, default=9090)
     view.set_defaults(func=cmd_view)
 
-    try:
-        from spnav_jax.data import commands as data_commands
-    except ImportError:
-        data_commands = None
-    if data_commands is not None:
-        data_commands.register(sub)
+    from spnav_jax.data import cli as data_cli
+
+    data_cli.register(sub)
     return parser
 
 

@@ -145,8 +145,8 @@ def test_kill_then_resume_equals_uninterrupted(reference, tmp_path):
     part = tmp_path / "part"
     code = (
         "import argparse, sys\n"
-        "from spnav_jax.data import commands\n"
-        "p = argparse.ArgumentParser(); s = p.add_subparsers(required=True); commands.register(s)\n"
+        "from spnav_jax.data import cli as data_cli\n"
+        "p = argparse.ArgumentParser(); s = p.add_subparsers(required=True); data_cli.register(s)\n"
         "a = p.parse_args(sys.argv[1:]); sys.exit(a.func(a))\n"
     )
     argv = ["dataset", "generate", "--out", str(part), "--split", "val", "--scenes", "3"]

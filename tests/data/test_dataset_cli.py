@@ -5,12 +5,12 @@ import json
 
 import pytest
 
-from spnav_jax.data import commands
+from spnav_jax.data import cli as data_cli
 
 
 def _parser():
     p = argparse.ArgumentParser(prog="spnav")
-    commands.register(p.add_subparsers(dest="command", required=True))
+    data_cli.register(p.add_subparsers(dest="command", required=True))
     return p
 
 
@@ -53,5 +53,5 @@ def test_bad_arguments_are_rejected(capsys):
     ):
         with pytest.raises(SystemExit):
             _parser().parse_args(argv)
-    defaults = commands.SPLIT_DEFAULTS["test"]
+    defaults = data_cli.SPLIT_DEFAULTS["test"]
     assert defaults == {"scenes": 20, "episodes": 1315, "qa": 0}
