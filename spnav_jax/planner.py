@@ -14,6 +14,9 @@ One step, for one episode (vmap / lax.map it for a batch, see :func:`plan_batch`
    ``fallback_radius_m`` (a ``lax.cond``: free when the goal is reachable): map obstacle cells
    overshoot their boxes by up to a cell on each side, which can close a door the simulated
    agent fits through; a door that really is too narrow is then found by failed MoveAheads.
+   Still unreachable, the collision layer is cleared but for this step's patch (its patches,
+   0.36 m wide, can seal a corridor the map shows open) and steps 2-4 run once more; only a goal
+   unreachable then ends with STATUS_UNREACHABLE.
 3. Goal: a traversable goal cell is the single source (distance 0). A goal inside an obstacle is
    snapped: every traversable cell within ``snap_radius_m`` of the goal point becomes a source,
    offset by ``snap_weight`` times its Euclidean distance to the goal, so the field leads to the
@@ -388,7 +391,7 @@ def _plan_grid(blocked_free: jax.Array, f: int) -> jax.Array:
     return jnp.all(blocked_free.reshape(p, f, p, f), axis=(1, 3))
 
 
-def _solve(radius_m, *, map_state, collision, pose: Pose2D, gx, gz, config: PlannerConfig):
+def _solve(radius_m, collision, *, map_state, pose: Pose2D, gx, gz, config: PlannerConfig):
     """Steps 2-4 at dilation ``radius_m``: ``(field [P, P], converged, goal_free)``."""
     mc = config.map
     trav_fine = mapping.traversable(map_state, mc, radius_m, unknown_is_free=config.unknown_is_free)
@@ -461,15 +464,29 @@ def plan_step(
     a_c = jnp.clip(jnp.floor((pose.x - x0) / res), 0, p - 1).astype(jnp.int32)
     gx = jnp.asarray(goal.x, jnp.float32)
     gz = jnp.asarray(goal.z, jnp.float32)
-    solve = functools.partial(
-        _solve, map_state=map_state, collision=collision, pose=pose, gx=gx, gz=gz, config=config
-    )
-    field, converged, goal_free = solve(config.agent_radius_m)
-    if config.fallback_radius_m is not None and config.fallback_radius_m < config.agent_radius_m:
-        field, converged, goal_free = jax.lax.cond(
+    solve = functools.partial(_solve, map_state=map_state, pose=pose, gx=gx, gz=gz, config=config)
+    field, converged, goal_free = solve(config.agent_radius_m, collision)
+    if config.fallback_radius_m is not None:
+        radius = min(config.fallback_radius_m, config.agent_radius_m)
+        # Still unreachable: the collision layer (patches from failed MoveAheads, which can seal
+        # a passage the map leaves open) is forgotten but for this step's patch, and replanned.
+        latest = jnp.where(
+            collided, _mark_collision(jnp.zeros_like(collision), pose, config), False
+        )
+
+        def fallback():
+            f, c, g = solve(radius, collision)
+            out = jax.lax.cond(
+                jnp.isfinite(f[a_r, a_c]),
+                lambda: (f, c, g, collision),
+                lambda: (*solve(radius, latest), latest),
+            )
+            return out
+
+        field, converged, goal_free, collision = jax.lax.cond(
             jnp.isfinite(field[a_r, a_c]),
-            lambda: (field, converged, goal_free),
-            lambda: solve(config.fallback_radius_m),
+            lambda: (field, converged, goal_free, collision),
+            fallback,
         )
     here = field[a_r, a_c]
 

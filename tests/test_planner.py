@@ -390,3 +390,20 @@ def test_unreachable_goal_replans_with_the_fallback_radius():
         pose = sim_true.step(pose, int(a))
     assert int(info.status) == pl.STATUS_REACHED
     assert math.hypot(pose[0] - goal[0], pose[1] - goal[1]) <= CFG.stop_radius_m
+
+
+def test_collision_layer_that_seals_the_only_way_is_forgotten():
+    # Failed-MoveAhead patches across the whole corridor (the map shows it open): rather than
+    # UNREACHABLE, the planner clears the layer and plans through.
+    ms = map_state_from_occupancy(walls())
+    st = pl.init_planner(CFG)
+    st = st._replace(collision=st.collision.at[40:44, :].set(True))
+    pose = Pose2D.create(2.4, 1.0, math.radians(90))
+    goal = pl.GoalPoint(jnp.float32(2.4), jnp.float32(4.0), jnp.bool_(True), jnp.int32(0))
+    none = pl.PlannerConfig(map=MAPCFG, fallback_radius_m=None)
+    _, kept, info = pl.plan_step_jit(st, ms, pose, goal, none)
+    assert int(info.status) == pl.STATUS_UNREACHABLE and bool(jnp.any(kept.collision))
+    a, new, info = pl.plan_step_jit(st, ms, pose, goal, CFG)
+    assert int(info.status) == pl.STATUS_MOVING and int(a) == pl.MOVE_AHEAD
+    assert not bool(jnp.any(new.collision))
+    np.testing.assert_allclose(float(info.geodesic_m), 3.0, atol=0.1)
