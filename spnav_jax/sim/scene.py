@@ -507,7 +507,7 @@ class _Builder:
                     o["receptacleObjectIds"].append(obj["objectId"])
         return obj
 
-    def pop_object(self) -> None:
+    def pop_object(self) -> dict:
         obj = self.objects.pop()
         self.boxes.pop()
         self.next_instance -= 1
@@ -641,8 +641,14 @@ def _place_wall_item(b, room_id, rect, inner, side, kind, w, y0, y1, doorways, l
         if any(s0 < t1 and t0 < s1 for t0, t1 in taken):
             continue
         blo, bhi = _wall_item(b, inner, side, along, w, y0, y1)
+        obj = b.add_object(kind, blo, bhi, (_SIDE_YAW[side]), room_id)
+        # Doors and windows reach into the collision band: two of them meeting in a corner can
+        # wall off a pocket of the navigation grid, so they obey the connectivity invariant too.
+        if not b.connected():
+            b.pop_object()
+            continue
         b.wall_items[key].append((s0, s1))
-        return b.add_object(kind, blo, bhi, (_SIDE_YAW[side]), room_id)
+        return obj
     return None
 
 

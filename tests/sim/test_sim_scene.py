@@ -159,3 +159,10 @@ def test_chairs_around_dining_table():
 def test_max_boxes_respected():
     s = generate_scene(3, num_rooms=4, max_boxes=48)
     assert len(s.boxes) <= 48 and s.arrays.box_min.shape == (48, 3)
+
+
+def test_corner_door_and_window_keep_free_space_connected():
+    # Seed 9127 with two rooms once put a door and a window in the same corner, walling off a
+    # pocket of the navigation grid (found by test_placement_invariants_random).
+    s = generate_scene(9127, num_rooms=2)
+    assert navgrid.num_components(navgrid.navgrid(s)) == 1
