@@ -32,12 +32,17 @@ and the solve reports converged after 0 iterations. Goals on the map border and 
 need nothing special.
 
 Batches: :func:`distance` accepts any leading batch dimensions. On the CPU the maps are split
-over Python threads (one per core by default), each running the jitted single-map solver on its
-share: XLA releases the GIL while it runs, scikit-fmm does not. ``"jacobi"`` off the CPU solves
-the whole batch in one vmapped call. Inside your own ``jit``, call
+over Python threads (one per core by default): XLA releases the GIL while it runs, scikit-fmm
+does not. Each thread solves its maps in groups of up to :data:`GROUP_SIZE`, interleaved along
+a trailing axis of the skewed grid, so that one sweep step updates the same diagonal of every
+map in the group: the sweep loop is bound by per-step overhead (a dozen small kernels per
+diagonal), not by arithmetic, so a group costs about 1.4 single solves, not 4. The group sweeps
+the union of its dirty boxes until no map changes; each map's field is its own fixed point (the
+tests check equality with single solves), and its DistanceInfo is the group's. ``"jacobi"``
+off the CPU solves the whole batch in one vmapped call. Inside your own ``jit``, call
 :func:`distance_sweep` / :func:`distance_jacobi`; under ``jax.vmap`` the sweep solver runs the
-batch as a ``lax.map`` (vmapping its data-dependent loops would turn every row access into a
-gather).
+batch as a ``lax.map`` over such groups (vmapping its data-dependent loops would turn every row
+access into a gather).
 """
 
 from __future__ import annotations
@@ -105,19 +110,27 @@ def _godunov(a: jax.Array, b: jax.Array) -> jax.Array:
 
 
 def _skew(u: jax.Array, fill) -> jax.Array:
-    """``[H, W]`` -> ``[H + W + 1, H + 2]`` layout A."""
-    h, w = u.shape
+    """``[H, W]`` -> ``[H + W + 1, H + 2]`` layout A; ``[M, H, W]`` -> ``[H + W + 1, H + 2, M]``.
+
+    With several maps, they are interleaved along a trailing axis, so that a diagonal of all M
+    maps is still one contiguous row and a sweep step updates M maps at once.
+    """
+    h, w = u.shape[-2:]
     r = jnp.arange(h + w + 1)[:, None]
     k = jnp.arange(h + 2)[None, :]
     i, j = k - 1, r - k
     valid = (i >= 0) & (i < h) & (j >= 0) & (j < w)
+    if u.ndim == 3:
+        u, valid = jnp.moveaxis(u, 0, -1), valid[..., None]
     return jnp.where(valid, u[jnp.clip(i, 0, h - 1), jnp.clip(j, 0, w - 1)], fill)
 
 
 def _unskew(f: jax.Array, h: int, w: int) -> jax.Array:
+    """Inverse of :func:`_skew`: ``[H, W]``, or ``[M, H, W]`` for interleaved maps."""
     i = jnp.arange(h)[:, None]
     j = jnp.arange(w)[None, :]
-    return f[i + j + 1, i + 1]
+    u = f[i + j + 1, i + 1]
+    return jnp.moveaxis(u, -1, 0) if f.ndim == 3 else u
 
 
 def _flip_layout(f: jax.Array, h: int, w: int, fill) -> jax.Array:
@@ -127,21 +140,25 @@ def _flip_layout(f: jax.Array, h: int, w: int, fill) -> jax.Array:
     k = jnp.arange(h + 2)[None, :]
     src = 2 * (k - 1) + w + 1 - r
     ok = (src >= 0) & (src < rows) & (k >= 1) & (k <= h)
-    out = jnp.take_along_axis(f, jnp.clip(src, 0, rows - 1), axis=0)
+    src = jnp.clip(src, 0, rows - 1)
+    if f.ndim == 3:
+        src, ok = src[..., None], ok[..., None]
+    out = jnp.take_along_axis(f, src, axis=0)
     return jnp.where(ok, out, fill)
 
 
 def _sweep_once(f, trav, s, r_start, r_edge):
-    """One directional sweep over the rows of a skewed layout.
+    """One directional sweep over the rows of a skewed layout (one map or M interleaved).
 
     ``s`` = +1 walks rows upwards from ``r_start``, -1 downwards. Rows up to ``r_edge`` may hold
     cells whose neighbours changed; past it the sweep stops at the first row without a change
     (nothing upstream changed, so nothing further can). Returns the layout, the lowest / highest
     changed row (``rows`` / -1 when nothing changed) and which columns changed.
     """
-    rows, width = f.shape
+    rows, width = f.shape[:2]
     h = width - 2
     r_end = jnp.where(s > 0, rows - 1, 0)
+    tail = (0,) * (f.ndim - 2)  # the trailing map axis of interleaved maps
 
     def cond(c):
         _, r, _, _, _, last = c
@@ -162,7 +179,9 @@ def _sweep_once(f, trav, s, r_start, r_edge):
         cand = _godunov(a, b)
         cur = old[1:-1]
         upd = tr[1:-1] & (cand < cur)
-        f = jax.lax.dynamic_update_slice(f, jnp.where(upd, cand, cur)[None], (r, 1))
+        f = jax.lax.dynamic_update_slice(f, jnp.where(upd, cand, cur)[None], (r, 1, *tail))
+        if upd.ndim == 2:  # interleaved maps: one changed flag per grid row, over the maps
+            upd = jnp.any(upd, axis=1)
         changed = jnp.any(upd)
         lo = jnp.where(changed, jnp.minimum(lo, r), lo)
         hi = jnp.where(changed, jnp.maximum(hi, r), hi)
@@ -189,13 +208,20 @@ def _box(mask_rows: jax.Array, mask_cols: jax.Array, h: int, w: int):
 
 
 def _sweep_cells(trav: jax.Array, goal: jax.Array, init: jax.Array, max_sweeps: int):
-    """Fast sweeping in cell units from ``init`` at the goal cells: (dist, converged, sweeps)."""
-    h, w = trav.shape
+    """Fast sweeping in cell units from ``init`` at the goal cells: (dist, converged, sweeps).
+
+    ``[H, W]`` inputs solve one map. ``[M, H, W]`` inputs solve M maps interleaved, as one
+    problem: every step updates the same diagonal of all M, the dirty box is their union and
+    the solve runs until none changes (the fixed point of each is the same as alone; the
+    reported convergence flag and sweep count are the group's).
+    """
+    h, w = trav.shape[-2:]
     src = goal & trav
     f0 = _skew(jnp.where(src, init, jnp.inf).astype(jnp.float32), jnp.inf)
     trav_a = _skew(trav, False)
     trav_b = _flip_layout(trav_a, h, w, False)
-    box0 = _box(jnp.any(src, axis=1), jnp.any(src, axis=0), h, w)
+    any_src_cells = jnp.any(src, axis=0) if src.ndim == 3 else src
+    box0 = _box(jnp.any(any_src_cells, axis=1), jnp.any(any_src_cells, axis=0), h, w)
 
     def body(c):
         f, n, box, _, layout = c
@@ -234,6 +260,44 @@ def _sweep_cells(trav: jax.Array, goal: jax.Array, init: jax.Array, max_sweeps: 
     f = jax.lax.cond(layout == 1, lambda f: _flip_layout(f, h, w, jnp.inf), lambda f: f, f)
     # The last sweep changing nothing is the fixed point; with no source there is nothing to do.
     return _unskew(f, h, w), ~changed, n
+
+
+GROUP_SIZE = 4
+"""At most this many maps one sweep loop solves together (interleaved) in batched solves: the
+loop is bound by per-step overhead, not arithmetic, so a step over 4 maps costs far less than 4
+steps (bench/README.md has the measurements)."""
+GROUP_BYTES = 8 << 20
+"""...as long as the group's skewed float32 grids fit in this many bytes (about the caches one
+core sees here): at 960 x 960 four maps thrash the cache and one map per loop is faster."""
+
+
+def group_size(h: int, w: int) -> int:
+    """Maps per interleaved sweep loop for ``[H, W]`` maps (see GROUP_SIZE and GROUP_BYTES)."""
+    per_map = (h + w + 1) * (h + 2) * 4
+    return max(1, min(GROUP_SIZE, GROUP_BYTES // per_map))
+
+
+def _sweep_groups(trav, goal, init, *, max_sweeps: int):
+    """``[B, H, W]`` maps solved as a ``lax.map`` over interleaved groups of :func:`group_size`.
+
+    The batch is padded to a multiple of ``group`` with empty maps (no source: they add nothing
+    to a group's work). Returns ``(dist[B, H, W], converged[B], sweeps[B])`` in cell units.
+    """
+    b, h, w = trav.shape
+    m = max(1, min(group_size(h, w), b))
+    pad = (-b) % m
+    if pad:
+        trav = jnp.concatenate([trav, jnp.zeros((pad, h, w), trav.dtype)])
+        goal = jnp.concatenate([goal, jnp.zeros((pad, h, w), goal.dtype)])
+        init = jnp.concatenate([init, jnp.zeros((pad, h, w), init.dtype)])
+    grouped = [x.reshape((-1, m, h, w)) for x in (trav, goal, init)]
+    if m == 1:
+        solve = lambda x: _sweep_cells(x[0][0], x[1][0], x[2][0], max_sweeps)  # noqa: E731
+        cells, conv, n = jax.lax.map(solve, tuple(grouped))
+        return cells.reshape((-1, h, w))[:b], conv[:b], n[:b]
+    cells, conv, n = jax.lax.map(lambda x: _sweep_cells(*x, max_sweeps), tuple(grouped))
+    cells = cells.reshape((-1, h, w))[:b]
+    return cells, jnp.repeat(conv, m)[:b], jnp.repeat(n, m)[:b]
 
 
 def _default_iters(h: int, w: int, backend: str) -> int:
@@ -303,8 +367,7 @@ def distance_sweep(
             a if b else jnp.broadcast_to(a, (axis_size,) + a.shape)
             for a, b in zip(args, in_batched, strict=True)
         ]
-        out = jax.lax.map(lambda x: solve(*x), tuple(args))
-        return out, (True, True, True)
+        return _sweep_groups(*args, max_sweeps=max_sweeps), (True, True, True)
 
     cells, converged, sweeps = solve(trav, goal, init)
     dist = cells * jnp.asarray(cell_size, jnp.float32)
@@ -364,6 +427,18 @@ def distance_jacobi(
 
 _distance_sweep_jit = jax.jit(distance_sweep, static_argnames=("max_iters", "return_info"))
 _distance_jacobi_jit = jax.jit(distance_jacobi, static_argnames=("max_iters", "return_info"))
+
+
+@functools.partial(jax.jit, static_argnames=("max_iters",))
+def _sweep_group_jit(trav, goal, cell_size, max_iters=None):
+    """``[M, H, W]`` maps solved interleaved in one sweep loop (the CPU batch path)."""
+    h, w = trav.shape[-2:]
+    iters = _default_iters(h, w, "sweep") if max_iters is None else int(max_iters)
+    init = jnp.zeros(trav.shape, jnp.float32)
+    cells, converged, sweeps = _sweep_cells(trav, goal, init, 4 * iters)
+    m = trav.shape[0]
+    dist = cells * jnp.asarray(cell_size, jnp.float32)
+    return dist, jnp.broadcast_to(converged, (m,)), jnp.broadcast_to(sweeps, (m,))
 
 
 @functools.partial(jax.jit, static_argnames=("max_iters",))
@@ -470,25 +545,40 @@ def distance(
             logger.warning("eikonal jacobi solve hit max_iters=%s before converging", max_iters)
         return (dist, info) if return_info else dist
 
-    def solve_range(idx: range):
-        outs = [fn(flat_t[i], flat_g[i], cell_size, max_iters=mi, return_info=True) for i in idx]
-        return jax.block_until_ready(outs)
-
     threads = _num_threads(n, num_threads) if on_cpu else 1
+    # Work units: groups of maps solved interleaved by one sweep loop (one map each for the
+    # Jacobi schedule, or when there are too few maps to give every thread a group).
+    m = 1 if backend != "sweep" else max(1, min(group_size(h, w), n // threads))
+    units = [range(k, min(k + m, n)) for k in range(0, n, m)]
+
+    def solve_unit(idx: range):
+        if m == 1:
+            d, info = fn(flat_t[idx[0]], flat_g[idx[0]], cell_size, max_iters=mi, return_info=True)
+            return d[None], info.converged[None], info.iterations[None]
+        t, g = flat_t[idx.start : idx.stop], flat_g[idx.start : idx.stop]
+        if len(idx) < m:  # pad with empty maps: no source, so no work
+            t = np.concatenate([t, np.zeros((m - len(idx), h, w), bool)])
+            g = np.concatenate([g, np.zeros((m - len(idx), h, w), bool)])
+        d, conv, its = _sweep_group_jit(t, g, cell_size, max_iters=mi)
+        return d[: len(idx)], conv[: len(idx)], its[: len(idx)]
+
+    def solve_units(us: list[range]):
+        return jax.block_until_ready([solve_unit(u) for u in us])
+
     if threads == 1:
-        outs = solve_range(range(n))
+        parts = [solve_units(units)]
+        order = units
     else:
-        chunks = [range(k, n, threads) for k in range(threads)]
+        shares = [units[k::threads] for k in range(threads)]
         with ThreadPoolExecutor(threads) as pool:
-            parts = list(pool.map(solve_range, chunks))
-        outs = [None] * n
-        for chunk, part in zip(chunks, parts, strict=True):
-            for i, o in zip(chunk, part, strict=True):
-                outs[i] = o
-    dist = jnp.stack([o[0] for o in outs]).reshape(trav.shape)
+            parts = list(pool.map(solve_units, shares))
+        order = [u for share in shares for u in share]
+    outs = [o for part in parts for o in part]
+    perm = np.argsort(np.concatenate([np.asarray(u) for u in order]), kind="stable")
+    dist = jnp.concatenate([o[0] for o in outs])[perm].reshape(trav.shape)
     info = DistanceInfo(
-        jnp.stack([o[1].converged for o in outs]).reshape(lead),
-        jnp.stack([o[1].iterations for o in outs]).reshape(lead),
+        jnp.concatenate([o[1] for o in outs])[perm].reshape(lead),
+        jnp.concatenate([o[2] for o in outs])[perm].reshape(lead),
     )
     if not bool(jnp.all(info.converged)):
         logger.warning("eikonal %s solve hit max_iters=%s before converging", backend, max_iters)

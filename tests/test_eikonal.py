@@ -176,6 +176,30 @@ def test_batched_threads_vmap_and_loop_agree():
     assert bool(jnp.all(jinfo.converged))
 
 
+def test_interleaved_groups_equal_single_solves():
+    """Groups of maps solved in one sweep loop: a maze (many sweeps), a room map, a map without
+    a goal, a fully blocked map and a padded remainder give each map its own single solution."""
+    maze_t, maze_g = maze_map(64, seed=5, corridor=2)
+    room_t, room_g = indoor_map(64, 7)
+    trav = np.stack([maze_t, room_t, room_t, np.zeros_like(room_t), room_t])
+    goal = np.stack([maze_g, room_g, np.zeros_like(room_g), room_g, np.roll(room_g, 9, 0)])
+    singles = [eikonal.distance(t, g, H, return_info=True) for t, g in zip(trav, goal, strict=True)]
+    for threads in (1, 2):
+        assert eikonal.group_size(64, 64) == eikonal.GROUP_SIZE
+        d, info = eikonal.distance(trav, goal, H, num_threads=threads, return_info=True)
+        for k, (sd, si) in enumerate(singles):
+            np.testing.assert_array_equal(np.asarray(d[k]), np.asarray(sd))
+            assert bool(info.converged[k]) and int(info.iterations[k]) >= int(si.iterations)
+    assert np.isinf(np.asarray(d[2])).all() and np.isinf(np.asarray(d[3])).all()
+    # The cap applies to the group: the maze needs more than one iteration, so all report it.
+    _, capped = eikonal.distance(
+        trav[:4], goal[:4], H, max_iters=1, num_threads=1, return_info=True
+    )
+    assert not bool(np.any(np.asarray(capped.converged)))
+    # Large maps fall back to one map per loop (the group would not fit the caches).
+    assert eikonal.group_size(960, 960) == 1
+
+
 def test_no_recompilation_between_calls():
     t1, g1 = indoor_map(64, 11)
     t2, g2 = indoor_map(64, 12)
