@@ -36,7 +36,7 @@ over Python threads (one per core by default): XLA releases the GIL while it run
 does not. Each thread solves its maps in groups of up to :data:`GROUP_SIZE`, interleaved along
 a trailing axis of the skewed grid, so that one sweep step updates the same diagonal of every
 map in the group: the sweep loop is bound by per-step overhead (a dozen small kernels per
-diagonal), not by arithmetic, so a group costs about 1.4 single solves, not 4. The group sweeps
+diagonal), not by arithmetic, so a group of 4 costs about 3 single solves. The group sweeps
 the union of its dirty boxes until no map changes; each map's field is its own fixed point (the
 tests check equality with single solves), and its DistanceInfo is the group's. ``"jacobi"``
 off the CPU solves the whole batch in one vmapped call. Inside your own ``jit``, call

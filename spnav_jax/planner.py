@@ -391,8 +391,8 @@ def _plan_grid(blocked_free: jax.Array, f: int) -> jax.Array:
     return jnp.all(blocked_free.reshape(p, f, p, f), axis=(1, 3))
 
 
-def _solve(radius_m, collision, *, map_state, pose: Pose2D, gx, gz, config: PlannerConfig):
-    """Steps 2-4 at dilation ``radius_m``: ``(field [P, P], converged, goal_free)``."""
+def _sources(radius_m, collision, *, map_state, pose: Pose2D, gx, gz, config: PlannerConfig):
+    """Steps 2-3 at dilation ``radius_m``: ``(trav [P, P], sources, offsets_m, goal_free)``."""
     mc = config.map
     trav_fine = mapping.traversable(map_state, mc, radius_m, unknown_is_free=config.unknown_is_free)
     trav_fine = _free_around_agent(
@@ -416,10 +416,63 @@ def _solve(radius_m, collision, *, map_state, pose: Pose2D, gx, gz, config: Plan
     near = trav & (to_goal <= config.snap_radius_m)
     sources = jnp.where(goal_free, cell_goal, near)
     offsets = jnp.where(goal_free, 0.0, config.snap_weight * to_goal)
+    return trav, sources, offsets, goal_free
+
+
+def _field(trav, sources, offsets, config: PlannerConfig):
+    """Step 4: ``(field [P, P], converged)``."""
     field, dinfo = distance_sweep(
-        trav, sources, res, config.max_iters, return_info=True, source_values=offsets
+        trav, sources, config.plan_resolution, config.max_iters, True, source_values=offsets
     )
-    return field, dinfo.converged, goal_free
+    return field, dinfo.converged
+
+
+def _solve(radius_m, collision, *, map_state, pose: Pose2D, gx, gz, config: PlannerConfig):
+    """Steps 2-4 at dilation ``radius_m``: ``(field [P, P], converged, goal_free)``."""
+    trav, sources, offsets, goal_free = _sources(
+        radius_m, collision, map_state=map_state, pose=pose, gx=gx, gz=gz, config=config
+    )
+    return (*_field(trav, sources, offsets, config), goal_free)
+
+
+class _Prepared(NamedTuple):
+    """What one step knows before its main distance solve (scalar / ``[P, P]`` leaves)."""
+
+    pose: Pose2D
+    collided: jax.Array
+    collision: jax.Array
+    gx: jax.Array
+    gz: jax.Array
+    trav: jax.Array
+    sources: jax.Array
+    offsets: jax.Array
+    goal_free: jax.Array
+
+
+def _prepare(planner_state: PlannerState, map_state, pose: Pose2D, goal: GoalPoint, config):
+    """Steps 1-3 at the agent radius: everything the main distance solve needs."""
+    pose = Pose2D(*(jnp.asarray(a, jnp.float32) for a in pose))
+    moved = jnp.hypot(
+        pose.x - planner_state.prev_pose.x, pose.z - planner_state.prev_pose.z
+    ) > jnp.float32(config.moved_epsilon_m)
+    collided = (planner_state.steps > 0) & (planner_state.prev_action == MOVE_AHEAD) & ~moved
+    collision = jnp.where(
+        collided,
+        _mark_collision(planner_state.collision, pose, config),
+        planner_state.collision,
+    )
+    gx = jnp.asarray(goal.x, jnp.float32)
+    gz = jnp.asarray(goal.z, jnp.float32)
+    trav, sources, offsets, goal_free = _sources(
+        config.agent_radius_m,
+        collision,
+        map_state=map_state,
+        pose=pose,
+        gx=gx,
+        gz=gz,
+        config=config,
+    )
+    return _Prepared(pose, collided, collision, gx, gz, trav, sources, offsets, goal_free)
 
 
 def plan_step(
@@ -442,30 +495,21 @@ def plan_step(
       ``(action, new_planner_state, info)``: int32 action (MOVE_AHEAD / ROTATE_LEFT /
       ROTATE_RIGHT / DONE) and a :class:`PlanInfo`.
     """
+    pre = _prepare(planner_state, map_state, pose, goal, config)
+    field, converged = _field(pre.trav, pre.sources, pre.offsets, config)
+    return _finish(planner_state, map_state, goal, pre, field, converged, config)
+
+
+def _finish(planner_state, map_state, goal, pre: _Prepared, field, converged, config):
+    """Steps 2-4's fallbacks and steps 5-7, after the main distance solve."""
     mc = config.map
-    pose = Pose2D(*(jnp.asarray(a, jnp.float32) for a in pose))
-
-    # 1. Collisions.
-    moved = jnp.hypot(
-        pose.x - planner_state.prev_pose.x, pose.z - planner_state.prev_pose.z
-    ) > jnp.float32(config.moved_epsilon_m)
-    collided = (planner_state.steps > 0) & (planner_state.prev_action == MOVE_AHEAD) & ~moved
-    collision = jnp.where(
-        collided,
-        _mark_collision(planner_state.collision, pose, config),
-        planner_state.collision,
-    )
-
-    # 2.-4. Traversable, goal sources and distance field; with a narrower dilation when the
-    # goal is unreachable at agent_radius_m (a gap the map's obstacle cells closed).
+    pose, collided, collision, gx, gz = pre.pose, pre.collided, pre.collision, pre.gx, pre.gz
+    goal_free = pre.goal_free
     p, res = config.plan_size, config.plan_resolution
     x0, z0 = mc.origin_xz
     a_r = jnp.clip(jnp.floor((pose.z - z0) / res), 0, p - 1).astype(jnp.int32)
     a_c = jnp.clip(jnp.floor((pose.x - x0) / res), 0, p - 1).astype(jnp.int32)
-    gx = jnp.asarray(goal.x, jnp.float32)
-    gz = jnp.asarray(goal.z, jnp.float32)
     solve = functools.partial(_solve, map_state=map_state, pose=pose, gx=gx, gz=gz, config=config)
-    field, converged, goal_free = solve(config.agent_radius_m, collision)
     if config.fallback_radius_m is not None:
         radius = min(config.fallback_radius_m, config.agent_radius_m)
         # Still unreachable: the collision layer (patches from failed MoveAheads, which can seal
@@ -565,9 +609,20 @@ def plan_batch(
 ) -> tuple[jax.Array, PlannerState, PlanInfo]:
     """:func:`plan_step` for B episodes (every leaf with a leading ``[B]`` axis), one jit.
 
-    Runs as a ``lax.map`` over the episodes: the eikonal solve has data-dependent loops, and on
-    a CPU mapping them one episode at a time measured faster than ``vmap`` (bench/README.md).
-    Returns ``(actions[B], planner_states, infos)``. Inside your own jit, ``jax.vmap(plan_step)``
-    gives the same results.
+    The main distance solves run as one vmapped :func:`~spnav_jax.eikonal.distance_sweep`,
+    which solves the batch in interleaved groups of maps (``eikonal.GROUP_SIZE``); the rest of
+    the step (collisions, traversable, sources) is vmapped, and the per-episode fallback
+    replans and the action rule run as a ``lax.map``, so that a fallback's ``lax.cond`` only
+    costs the episodes that take it (under ``vmap`` both branches would run). Returns
+    ``(actions[B], planner_states, infos)``, equal to a loop of :func:`plan_step`; inside your
+    own jit, ``jax.vmap(plan_step)`` gives the same results (at the cost of running every
+    fallback).
     """
-    return jax.lax.map(lambda a: plan_step(*a, config), (planner_states, map_states, poses, goals))
+    pre = jax.vmap(lambda *a: _prepare(*a, config))(planner_states, map_states, poses, goals)
+    field, converged = jax.vmap(lambda t, s, o: _field(t, s, o, config))(
+        pre.trav, pre.sources, pre.offsets
+    )
+    return jax.lax.map(
+        lambda a: _finish(*a, config),
+        (planner_states, map_states, goals, pre, field, converged),
+    )

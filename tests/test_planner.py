@@ -287,6 +287,43 @@ def test_batched_equals_looped_and_no_recompilation():
     assert pl.plan_step_jit._cache_size() == n_step
 
 
+def test_batch_with_fallback_lanes_equals_looped():
+    """Five lanes (not a multiple of the eikonal group): the narrow-door lane needs the fallback
+    radius, the sealed-corridor lane the collision-layer reset, one goal is invalid."""
+    door = map_state_from_occupancy(walls((46, 50, 0, 45), (46, 50, 51, SIZE)))
+    open_ = map_state_from_occupancy(walls())
+    sealed = pl.init_planner(CFG)
+    sealed = sealed._replace(collision=sealed.collision.at[40:44, :].set(True))
+    fresh = pl.init_planner(CFG)
+    lanes = [
+        (fresh, door, (2.4, 1.0, 1.57), (2.4, 4.0, True)),
+        (sealed, open_, (2.4, 1.0, 1.57), (2.4, 4.0, True)),
+        (fresh, open_, (1.0, 1.0, 0.0), (3.0, 3.5, True)),
+        (fresh, door, (1.0, 4.0, -1.57), (4.0, 0.5, True)),
+        (fresh, open_, (1.0, 1.0, 0.0), (3.0, 3.5, False)),
+    ]
+    stack = lambda xs: jax.tree.map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
+    states = stack([ln[0] for ln in lanes])
+    ms = stack([ln[1] for ln in lanes])
+    poses = stack([Pose2D.create(*ln[2]) for ln in lanes])
+    goals = stack(
+        [
+            pl.GoalPoint(jnp.float32(x), jnp.float32(z), jnp.bool_(v), jnp.int32(0))
+            for x, z, v in (ln[3] for ln in lanes)
+        ]
+    )
+    acts, new_states, infos = pl.plan_batch(states, ms, poses, goals, CFG)
+    for i, (st, m, pose, (x, z, v)) in enumerate(lanes):
+        g = pl.GoalPoint(jnp.float32(x), jnp.float32(z), jnp.bool_(v), jnp.int32(0))
+        a, s, info = pl.plan_step_jit(st, m, Pose2D.create(*pose), g, CFG)
+        assert int(a) == int(acts[i]) and int(info.status) == int(infos.status[i])
+        np.testing.assert_array_equal(float(info.geodesic_m), float(infos.geodesic_m[i]))
+        np.testing.assert_array_equal(np.asarray(s.collision), np.asarray(new_states.collision[i]))
+    assert np.isfinite(np.asarray(infos.geodesic_m[:4])).all()  # fallbacks found the ways
+    assert not bool(jnp.any(new_states.collision[1]))
+    assert int(infos.status[4]) == pl.STATUS_INVALID_GOAL
+
+
 def test_planner_traversable_matches_scipy_disk_dilation():
     from scipy import ndimage
 

@@ -27,7 +27,10 @@ import dataclasses
 import functools
 import logging
 import math
+import os
+import threading
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any, NamedTuple
 
 import jax
@@ -71,6 +74,10 @@ class RunConfig:
         the size (sizes ``batch_size, ceil(batch_size / 2), ..., min_bucket``: each compiles
         once), so finished episodes stop costing rendering and planning.
       min_bucket: the smallest compacted batch.
+      threads: lane groups the ``batch_size`` episodes in flight are split into, each stepped
+        in lockstep by its own Python thread (XLA releases the GIL while a step runs, so on a
+        CPU the groups run on separate cores). None: one per available core, as long as each
+        group keeps at least ``min_bucket`` lanes. Results do not depend on it.
     """
 
     batch_size: int = 32
@@ -82,12 +89,25 @@ class RunConfig:
     planner: Any = None
     compact: bool = True
     min_bucket: int = 4
+    threads: int | None = None
 
     def __post_init__(self) -> None:
         if int(self.batch_size) != self.batch_size or self.batch_size < 1:
             raise ValueError(f"batch_size must be a positive integer, got {self.batch_size}")
         if int(self.max_steps) != self.max_steps or self.max_steps < 1:
             raise ValueError(f"max_steps must be a positive integer, got {self.max_steps}")
+        if self.threads is not None and (int(self.threads) != self.threads or self.threads < 1):
+            raise ValueError(f"threads must be None or a positive integer, got {self.threads}")
+
+    def lane_groups(self) -> int:
+        """How many threads (lane groups) share the batch (see ``threads``)."""
+        if self.threads is not None:
+            return max(1, min(int(self.threads), self.batch_size))
+        try:
+            cores = len(os.sched_getaffinity(0))
+        except AttributeError:  # not on Linux
+            cores = os.cpu_count() or 1
+        return max(1, min(cores, self.batch_size // max(1, self.min_bucket)))
 
     def env_config(self) -> env_lib.EnvConfig:
         return env_lib.EnvConfig(camera=self.camera, max_steps=self.max_steps)
@@ -208,13 +228,14 @@ def _step(arrays, carry: _Carry, offset, spec, mcfg, ecfg, pcfg):
     return new, action, obs
 
 
-def _scene_cache(loader: Callable[[int], Scene]):
+def _scene_cache(loader: Callable[[int], Scene], lock: threading.Lock):
     cache: dict[int, Scene] = {}
 
     def get(seed: int) -> Scene:
-        if seed not in cache:
-            cache[seed] = loader(seed)
-        return cache[seed]
+        with lock:
+            if seed not in cache:
+                cache[seed] = loader(seed)
+            return cache[seed]
 
     return get
 
@@ -272,28 +293,41 @@ def run_episodes(
     idx = list(range(len(episodes))) if episode_index is None else [int(i) for i in episode_index]
     if len(idx) != len(episodes):
         raise ValueError(f"episode_index has {len(idx)} entries for {len(episodes)} episodes")
-    scenes = _scene_cache(scene_loader)
-    out: list[EpisodeResult] = []
-    b = config.batch_size
-    for start in range(0, len(episodes), b):
-        chunk = episodes[start : start + b]
-        out += _run_batch(
-            chunk,
+    host_lock = threading.Lock()  # reasoner, pointer, logger and scene loading: one at a time
+    scenes = _scene_cache(scene_loader, host_lock)
+    groups = config.lane_groups()
+    b = math.ceil(max(1, min(config.batch_size, len(episodes))) / groups)
+    group_config = dataclasses.replace(config, batch_size=b, threads=1)
+    starts = range(0, len(episodes), b)
+
+    def run(start: int) -> list[EpisodeResult]:
+        res = _run_batch(
+            episodes[start : start + b],
             idx[start : start + b],
             spec,
             reasoner,
             pointer,
-            config,
+            group_config,
             scenes,
             logger,
             log_episode,
+            host_lock,
         )
         if on_batch is not None:
-            on_batch(len(chunk))
-    return out
+            with host_lock:
+                on_batch(len(res))
+        return res
+
+    if groups == 1 or len(starts) == 1:
+        parts = [run(k) for k in starts]
+    else:
+        # Each thread takes the next batch of b episodes as soon as its last one is done.
+        with ThreadPoolExecutor(groups, thread_name_prefix="spnav-lanes") as pool:
+            parts = list(pool.map(run, starts))
+    return [r for part in parts for r in part]
 
 
-def _run_batch(chunk, idx, spec, reasoner, pointer, config, scenes, logger, log_episode):
+def _run_batch(chunk, idx, spec, reasoner, pointer, config, scenes, logger, log_episode, lock):
     b = config.batch_size
     n = len(chunk)
     mcfg, ecfg = map_config(config), config.env_config()
@@ -319,32 +353,8 @@ def _run_batch(chunk, idx, spec, reasoner, pointer, config, scenes, logger, log_
     maps = _fuse_batch(maps0, obs.depth, env_state.pose, offset, mcfg, cam)
 
     # Host: reasoner + pointer on the first frame.
-    rgb0, depth0, seg0 = (np.asarray(a) for a in (obs.rgb, obs.depth, obs.instance))
-    goals, points = [], []
-    uv = np.zeros((b, 2), np.float32)
-    ok = np.zeros((b,), bool)
-    for i, e in enumerate(chunk):
-        s = sc[i]
-        cats = sorted({o["objectType"] for o in s.objects})
-        goal = _goal_for(e, spec, reasoner, cats)
-        ctx = PointerContext(
-            seg=seg0[i],
-            depth=depth0[i],
-            pose=(e.start_x, e.start_z, e.start_theta),
-            camera=cam,
-            objects=s.objects,
-            goal_xz=(e.goal_x, e.goal_z),
-            target_instance=e.target_instance,
-            kind=e.kind,
-        )
-        point = call_pointer(pointer, rgb0[i], goal, ctx)
-        if not isinstance(point, PointResult):
-            raise TypeError(f"pointer returned {type(point).__name__}, expected PointResult")
-        goals.append(goal)
-        points.append(point)
-        if point.ok:
-            uv[i] = point.points_uv[0]
-            ok[i] = True
+    with lock:  # models and user callables: one thread at a time
+        goals, points, uv, ok = _point_goals(chunk, sc, spec, reasoner, pointer, obs, cam, b)
     goal_world, goal_ok, goal_pts = _lift_goals(
         jnp.asarray(uv), jnp.asarray(ok), obs.depth, env_state.pose, offset, cam, mcfg
     )
@@ -365,7 +375,8 @@ def _run_batch(chunk, idx, spec, reasoner, pointer, config, scenes, logger, log_
     logged = [logger is not None and (log_episode is None or log_episode(idx[i])) for i in range(n)]
     for i, e in enumerate(chunk):
         if logged[i]:
-            _log_begin(logger, e, spec, sc[i], goals[i], points[i], obs, carry, i, mcfg, offset)
+            with lock:
+                _log_begin(logger, e, spec, sc[i], goals[i], points[i], obs, carry, i, mcfg, offset)
 
     # Per-episode host records; lane -> local episode index (-1: padding).
     positions = np.full((n, config.max_steps + 1, 2), np.nan, np.float64)
@@ -407,9 +418,18 @@ def _run_batch(chunk, idx, spec, reasoner, pointer, config, scenes, logger, log_
             called[i] = called_np[lane]
             if logged[i]:
                 eid = _log_id(chunk[i], spec)
-                _log_step(
-                    logger, eid, int(steps[i]), obs, carry, lane, int(act_np[lane]), mcfg, offset
-                )
+                with lock:
+                    _log_step(
+                        logger,
+                        eid,
+                        int(steps[i]),
+                        obs,
+                        carry,
+                        lane,
+                        int(act_np[lane]),
+                        mcfg,
+                        offset,
+                    )
 
     results = []
     for i, e in enumerate(chunk):
@@ -430,8 +450,40 @@ def _run_batch(chunk, idx, spec, reasoner, pointer, config, scenes, logger, log_
             EpisodeResult(m, goals[i], points[i], gxz, traj, tuple(int(t) for t in taken))
         )
         if logged[i]:
-            logger.end_episode(_log_id(e, spec), m)
+            with lock:
+                logger.end_episode(_log_id(e, spec), m)
     return results
+
+
+def _point_goals(chunk, sc, spec, reasoner, pointer, obs, cam, b):
+    """Host: the reasoner and the pointer on each episode's first frame."""
+    rgb0, depth0, seg0 = (np.asarray(a) for a in (obs.rgb, obs.depth, obs.instance))
+    goals, points = [], []
+    uv = np.zeros((b, 2), np.float32)
+    ok = np.zeros((b,), bool)
+    for i, e in enumerate(chunk):
+        s = sc[i]
+        cats = sorted({o["objectType"] for o in s.objects})
+        goal = _goal_for(e, spec, reasoner, cats)
+        ctx = PointerContext(
+            seg=seg0[i],
+            depth=depth0[i],
+            pose=(e.start_x, e.start_z, e.start_theta),
+            camera=cam,
+            objects=s.objects,
+            goal_xz=(e.goal_x, e.goal_z),
+            target_instance=e.target_instance,
+            kind=e.kind,
+        )
+        point = call_pointer(pointer, rgb0[i], goal, ctx)
+        if not isinstance(point, PointResult):
+            raise TypeError(f"pointer returned {type(point).__name__}, expected PointResult")
+        goals.append(goal)
+        points.append(point)
+        if point.ok:
+            uv[i] = point.points_uv[0]
+            ok[i] = True
+    return goals, points, uv, ok
 
 
 def _buckets(b: int, min_bucket: int) -> list[int]:

@@ -53,6 +53,32 @@ def test_deterministic_and_batch_independent(tiny_episodes, small_run):
         np.testing.assert_allclose(x.positions, y.positions, atol=1e-5)
 
 
+def test_lane_groups_on_threads_give_the_same_results(tiny_episodes, small_run):
+    """Batches split into lane groups, each stepped by its own thread (two groups of two, and
+    a third thread with nothing left to do), equal the single-threaded run for SpNav."""
+    spec = agents.agent_spec("spnav")
+    ptr = pointers.OraclePointer()
+    gt = _gt_reasoner(tiny_episodes)
+    one = dataclasses.replace(small_run, batch_size=4, threads=1)
+    assert one.lane_groups() == 1
+    a = runner.run_episodes(tiny_episodes, spec, gt, ptr, one)
+    seen = []
+    for threads in (2, 3):
+        cfg = dataclasses.replace(one, threads=threads)
+        assert cfg.lane_groups() == threads
+        b = runner.run_episodes(tiny_episodes, spec, gt, ptr, cfg, on_batch=seen.append)
+        assert [r.metrics.episode_id for r in b] == [r.metrics.episode_id for r in a]
+        assert [r.actions for r in a] == [r.actions for r in b]
+        for x, y in zip(a, b, strict=True):
+            np.testing.assert_array_equal(x.positions, y.positions)
+            assert x.metrics == y.metrics
+    assert sum(seen) == 2 * len(tiny_episodes)
+    # The default: one group per core while each keeps min_bucket lanes.
+    assert dataclasses.replace(small_run, batch_size=4, min_bucket=4).lane_groups() == 1
+    with pytest.raises(ValueError, match="threads"):
+        dataclasses.replace(small_run, threads=0)
+
+
 def test_no_recompilation_across_batches(tiny_episodes, small_run):
     spec = agents.agent_spec("direct-and-avoid")
     ptr = pointers.OraclePointer()
