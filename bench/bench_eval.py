@@ -9,7 +9,7 @@ dilation, the same waypoint ring, eq. 8 with hysteresis, collision patches and s
 same episodes, the ground-truth goal description and the OraclePointer, so their success rates
 should agree closely; the table reports them beside the throughput.
 
-Run: ``python bench/bench_eval.py [--episodes 32] [--ref-episodes 8] [--out bench/figures]``.
+Run: ``python bench/bench_eval.py [--episodes 32] [--ref-episodes N] [--out bench/figures]``.
 Writes ``bench_eval.json`` and ``bench_eval.png``. Compilation is excluded for ours (a warm-up
 pass over the same episodes runs first, compiling every compaction bucket) and for the
 reference (its env.step warm-up).
@@ -180,14 +180,19 @@ class SkfmmPlanner:
         return act
 
 
-def run_reference(episodes, config: RunConfig) -> list[metrics.EpisodeMetrics]:
-    """One episode at a time: env.step (jitted, B = 1), NumpyMap, SkfmmPlanner."""
+def run_reference(episodes, config: RunConfig, replay=None) -> list[metrics.EpisodeMetrics]:
+    """One episode at a time: env.step (jitted, B = 1), NumpyMap, SkfmmPlanner.
+
+    ``replay``: per episode, actions to execute instead of the planner's own (it still maps
+    and plans every step, so the work per step is the same): the reference then walks exactly
+    the given trajectories, and its time compares with ours episode for episode.
+    """
     mcfg = map_config(config)
     ecfg = config.env_config()
     pc = PlannerConfig(map=mcfg)
     pointer = pointers.OraclePointer()
     out = []
-    for e in episodes:
+    for k, e in enumerate(episodes):
         scene = generate_scene(e.scene_seed)
         cx, cz = (scene.bounds[0] + scene.bounds[2]) / 2, (scene.bounds[1] + scene.bounds[3]) / 2
         state, obs = env_lib.reset(
@@ -215,8 +220,13 @@ def run_reference(episodes, config: RunConfig) -> list[metrics.EpisodeMetrics]:
             goal = (xyz[v, u, 0], xyz[v, u, 2]) if valid[v, u] else None
         else:
             goal = None
+        todo = None if replay is None else list(replay[k])
         for _ in range(config.max_steps):
             act = agents.DONE if goal is None else plan.step(m, pose, goal)
+            if todo is not None:
+                if not todo:
+                    break
+                act = plan.prev_action = todo.pop(0)
             state, obs = env_lib.step(scene.arrays, state, jnp.int32(act), ecfg)
             p = state.pose
             positions.append((float(p.x), float(p.z)))
@@ -247,7 +257,12 @@ def _gt_reasoner(episodes):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=32, help="episodes for ours at each B")
-    ap.add_argument("--ref-episodes", type=int, default=8, help="episodes for the reference")
+    ap.add_argument(
+        "--ref-episodes",
+        type=int,
+        default=None,
+        help="episodes for the reference (default: the same episodes as ours)",
+    )
     ap.add_argument("--batches", default="1,8,32")
     ap.add_argument("--data", default=None, help="a generated dataset (default: generate one)")
     ap.add_argument("--out", default="bench/figures")
@@ -258,13 +273,13 @@ def main() -> None:
         episodes = load_episodes(args.data)
     else:
         tmp = Path(tempfile.mkdtemp(prefix="bench-eval-"))
-        n = max(args.episodes, args.ref_episodes)
+        n = max(args.episodes, args.ref_episodes or 0)
         G.generate(
             G.GenerationConfig(split="test", scenes=8, episodes=n, qa=0, seed=11), tmp, workers=2
         )
         episodes = load_episodes(tmp)
     eps = episodes[: args.episodes]
-    ref_eps = episodes[: args.ref_episodes]
+    ref_eps = episodes[: args.ref_episodes or args.episodes]
     spec = agents.agent_spec("spnav")
     gt = _gt_reasoner(episodes)
     rows = []
@@ -292,18 +307,36 @@ def main() -> None:
         rows.append((f"ours B={b}", len(eps), s, 60 * len(eps) / s, sr, n_steps))
         print(f"ours B={b}: {len(eps)} episodes in {s:.1f} s, SR {sr:.2f}", flush=True)
 
+    # The independent reference fails more episodes, and its failures are often short (an
+    # early Done), so it does less work per episode than ours. The same pipeline replaying our
+    # trajectories (mapping and planning every step, executing our actions) does the same
+    # work: episodes per minute compare like for like.
+    t = time.perf_counter()
+    rep = run_reference(eps, RunConfig(), replay=[r.actions for r in res])
+    rep_s = time.perf_counter() - t
+    rep_steps = sum(m.steps for m in rep)
+    assert rep_steps == n_steps, (rep_steps, n_steps)
+    rep_sr = float(np.mean([m.success for m in rep]))
+    rows.insert(
+        1,
+        ("reference, our trajectories", len(eps), rep_s, 60 * len(eps) / rep_s, rep_sr, rep_steps),
+    )
+    print(f"reference replaying ours: {len(eps)} episodes in {rep_s:.1f} s", flush=True)
+
     print()
     # Episodes differ in length (and the reference fails more, often early), so the agent
     # steps per second are reported beside the episodes per minute.
     ref_sps = ref_steps / ref_s
-    head = ["pipeline", "episodes", "seconds", "episodes/min", "x ref", "steps/s", "x ref", "SR"]
+    rep_epm = 60 * len(eps) / rep_s
+    head = ["pipeline", "episodes", "seconds", "episodes/min", "x ref", "x ref (same traj.)"]
+    head += ["steps/s", "x ref", "SR"]
     print("| " + " | ".join(head) + " |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for name, n, s, epm, sr, st in rows:
         sps = st / s
         print(
-            f"| {name} | {n} | {s:.1f} | {epm:.1f} | {epm / ref_epm:.2f} | {sps:.1f} | "
-            f"{sps / ref_sps:.2f} | {sr:.2f} |"
+            f"| {name} | {n} | {s:.1f} | {epm:.1f} | {epm / ref_epm:.2f} | {epm / rep_epm:.2f} | "
+            f"{sps:.1f} | {sps / ref_sps:.2f} | {sr:.2f} |"
         )
     doc = {
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),

@@ -291,12 +291,20 @@ def _sweep_groups(trav, goal, init, *, max_sweeps: int):
         goal = jnp.concatenate([goal, jnp.zeros((pad, h, w), goal.dtype)])
         init = jnp.concatenate([init, jnp.zeros((pad, h, w), init.dtype)])
     grouped = [x.reshape((-1, m, h, w)) for x in (trav, goal, init)]
-    if m == 1:
-        solve = lambda x: _sweep_cells(x[0][0], x[1][0], x[2][0], max_sweeps)  # noqa: E731
-        cells, conv, n = jax.lax.map(solve, tuple(grouped))
-        return cells.reshape((-1, h, w))[:b], conv[:b], n[:b]
-    cells, conv, n = jax.lax.map(lambda x: _sweep_cells(*x, max_sweeps), tuple(grouped))
+
+    def solve(x):
+        t, g, v = (a[0] for a in x) if m == 1 else x
+        # A group without any source (e.g. episodes that reuse a field) skips even the layout.
+        return jax.lax.cond(
+            jnp.any(t & g),
+            lambda: _sweep_cells(t, g, v, max_sweeps),
+            lambda: (jnp.full(t.shape, jnp.inf, jnp.float32), jnp.bool_(True), jnp.int32(0)),
+        )
+
+    cells, conv, n = jax.lax.map(solve, tuple(grouped))
     cells = cells.reshape((-1, h, w))[:b]
+    if m == 1:
+        return cells, conv[:b], n[:b]
     return cells, jnp.repeat(conv, m)[:b], jnp.repeat(n, m)[:b]
 
 

@@ -130,6 +130,10 @@ class PlannerConfig:
       downsample: plan on a grid this many times coarser than the map (must divide its size).
       unknown_is_free: treat unexplored cells as traversable (the optimistic ObjectNav rule).
       max_iters: eikonal iteration cap (None: the solver's default).
+      reuse_field: when this step's traversable grid and goal equal the previous step's, reuse
+        the previous distance field instead of solving again (it is the same field: the solve
+        is deterministic). It costs ``P x P`` bytes of grid and a float32 field per episode in
+        the state.
     """
 
     map: mapping.MapConfig = mapping.MapConfig()
@@ -151,6 +155,7 @@ class PlannerConfig:
     downsample: int = 1
     unknown_is_free: bool = True
     max_iters: int | None = None
+    reuse_field: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.map, mapping.MapConfig):
@@ -207,6 +212,10 @@ class PlannerState(NamedTuple):
       steps: int32 number of plan_step calls so far.
       best_euclid: float32 smallest distance to the goal point seen (+inf before the first).
       stall: int32 steps since best_euclid last shrank by progress_m.
+      field_trav: ``[P, P]`` bool traversable grid of the last main solve (planning grid).
+      field_goal: float32 ``[2]`` goal point (x, z) of the last main solve (NaN: none yet).
+      field: ``[P, P]`` float32 distance field of the last main solve.
+      field_converged: bool, that solve's convergence flag.
     """
 
     collision: jax.Array
@@ -215,6 +224,10 @@ class PlannerState(NamedTuple):
     steps: jax.Array
     best_euclid: jax.Array
     stall: jax.Array
+    field_trav: jax.Array
+    field_goal: jax.Array
+    field: jax.Array
+    field_converged: jax.Array
 
 
 class GoalPoint(NamedTuple):
@@ -239,6 +252,7 @@ class PlanInfo(NamedTuple):
       euclidean_m: straight-line distance from the agent to the goal point.
       collided: the previous MoveAhead was found blocked at this step.
       converged: the eikonal solve converged.
+      reused: the main distance field was reused from the previous step (same grid and goal).
     """
 
     status: jax.Array
@@ -249,11 +263,12 @@ class PlanInfo(NamedTuple):
     euclidean_m: jax.Array
     collided: jax.Array
     converged: jax.Array
+    reused: jax.Array
 
 
 def init_planner(config: PlannerConfig) -> PlannerState:
-    """A fresh planner state: no collisions, no previous action."""
-    s = config.map.size
+    """A fresh planner state: no collisions, no previous action, no field."""
+    s, p = config.map.size, config.plan_size
     zero = jnp.float32(0.0)
     return PlannerState(
         collision=jnp.zeros((s, s), jnp.bool_),
@@ -262,6 +277,10 @@ def init_planner(config: PlannerConfig) -> PlannerState:
         steps=jnp.int32(0),
         best_euclid=jnp.float32(jnp.inf),
         stall=jnp.int32(0),
+        field_trav=jnp.zeros((p, p), jnp.bool_),
+        field_goal=jnp.full((2,), jnp.nan, jnp.float32),
+        field=jnp.full((p, p), jnp.inf, jnp.float32),
+        field_converged=jnp.bool_(False),
     )
 
 
@@ -447,6 +466,7 @@ class _Prepared(NamedTuple):
     sources: jax.Array
     offsets: jax.Array
     goal_free: jax.Array
+    reuse: jax.Array  # the previous step's main field is this step's
 
 
 def _prepare(planner_state: PlannerState, map_state, pose: Pose2D, goal: GoalPoint, config):
@@ -472,7 +492,14 @@ def _prepare(planner_state: PlannerState, map_state, pose: Pose2D, goal: GoalPoi
         gz=gz,
         config=config,
     )
-    return _Prepared(pose, collided, collision, gx, gz, trav, sources, offsets, goal_free)
+    reuse = (
+        jnp.bool_(config.reuse_field)
+        & (planner_state.steps > 0)
+        & (gx == planner_state.field_goal[0])
+        & (gz == planner_state.field_goal[1])
+        & jnp.all(trav == planner_state.field_trav)
+    )
+    return _Prepared(pose, collided, collision, gx, gz, trav, sources, offsets, goal_free, reuse)
 
 
 def plan_step(
@@ -496,12 +523,17 @@ def plan_step(
       ROTATE_RIGHT / DONE) and a :class:`PlanInfo`.
     """
     pre = _prepare(planner_state, map_state, pose, goal, config)
-    field, converged = _field(pre.trav, pre.sources, pre.offsets, config)
+    field, converged = jax.lax.cond(
+        pre.reuse,
+        lambda: (planner_state.field, planner_state.field_converged),
+        lambda: _field(pre.trav, pre.sources, pre.offsets, config),
+    )
     return _finish(planner_state, map_state, goal, pre, field, converged, config)
 
 
 def _finish(planner_state, map_state, goal, pre: _Prepared, field, converged, config):
     """Steps 2-4's fallbacks and steps 5-7, after the main distance solve."""
+    main_field, main_converged = field, converged  # what the next step may reuse
     mc = config.map
     pose, collided, collision, gx, gz = pre.pose, pre.collided, pre.collision, pre.gx, pre.gz
     goal_free = pre.goal_free
@@ -581,6 +613,10 @@ def _finish(planner_state, map_state, goal, pre: _Prepared, field, converged, co
         steps=planner_state.steps + 1,
         best_euclid=best_euclid,
         stall=stall,
+        field_trav=pre.trav,
+        field_goal=jnp.stack([gx, gz]),
+        field=main_field,
+        field_converged=main_converged,
     )
     info = PlanInfo(
         status=status,
@@ -591,6 +627,7 @@ def _finish(planner_state, map_state, goal, pre: _Prepared, field, converged, co
         euclidean_m=euclid,
         collided=collided,
         converged=converged,
+        reused=pre.reuse,
     )
     return action, new_state, info
 
@@ -619,9 +656,17 @@ def plan_batch(
     fallback).
     """
     pre = jax.vmap(lambda *a: _prepare(*a, config))(planner_states, map_states, poses, goals)
-    field, converged = jax.vmap(lambda t, s, o: _field(t, s, o, config))(
-        pre.trav, pre.sources, pre.offsets
+    # Episodes that reuse their field get no sources, and are moved behind the others, so that
+    # the solve groups they fill (eikonal.GROUP_SIZE maps each) have nothing to do.
+    order = jnp.argsort(pre.reuse, stable=True)
+    back = jnp.argsort(order)
+    sources = (pre.sources & ~pre.reuse[:, None, None])[order]
+    solved, solved_ok = jax.vmap(lambda t, s, o: _field(t, s, o, config))(
+        pre.trav[order], sources, pre.offsets[order]
     )
+    solved, solved_ok = solved[back], solved_ok[back]
+    field = jnp.where(pre.reuse[:, None, None], planner_states.field, solved)
+    converged = jnp.where(pre.reuse, planner_states.field_converged, solved_ok)
     return jax.lax.map(
         lambda a: _finish(*a, config),
         (planner_states, map_states, goals, pre, field, converged),

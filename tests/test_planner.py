@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import jax
@@ -322,6 +323,43 @@ def test_batch_with_fallback_lanes_equals_looped():
     assert np.isfinite(np.asarray(infos.geodesic_m[:4])).all()  # fallbacks found the ways
     assert not bool(jnp.any(new_states.collision[1]))
     assert int(infos.status[4]) == pl.STATUS_INVALID_GOAL
+    # A second step in place: the lanes whose grids did not change reuse their fields.
+    acts2, states2, infos2 = pl.plan_batch(new_states, ms, poses, goals, CFG)
+    assert bool(jnp.any(infos2.reused))
+    one = lambda t, i: jax.tree.map(lambda x: x[i], t)  # noqa: E731
+    for i in range(len(lanes)):
+        a, st, info = pl.plan_step_jit(
+            one(new_states, i), one(ms, i), one(poses, i), one(goals, i), CFG
+        )
+        assert int(a) == int(acts2[i]) and bool(info.reused) == bool(infos2.reused[i])
+        np.testing.assert_array_equal(float(info.geodesic_m), float(infos2.geodesic_m[i]))
+        np.testing.assert_array_equal(np.asarray(st.field), np.asarray(states2.field[i]))
+
+
+def test_field_reuse_is_exact_and_only_when_nothing_changed():
+    # The U-shaped-obstacle rollout with and without field reuse: identical actions and infos.
+    occ = walls((30, 34, 20, 76), (34, 60, 20, 24), (34, 60, 72, 76))
+    start, goal = (2.4, 0.6, math.radians(90)), (2.4, 4.0)
+    no_reuse = dataclasses.replace(CFG, reuse_field=False)
+    pose_a, acts_a, infos_a, _ = rollout(occ, occ, start, goal)
+    pose_b, acts_b, infos_b, _ = rollout(occ, occ, start, goal, config=no_reuse)
+    assert acts_a == acts_b and pose_a == pose_b
+    for x, y in zip(infos_a, infos_b, strict=True):
+        assert float(x.geodesic_m) == float(y.geodesic_m) and int(x.status) == int(y.status)
+    reused = [bool(i.reused) for i in infos_a]
+    assert not reused[0] and any(reused) and not any(bool(i.reused) for i in infos_b)
+    # A turn in place on an unchanged map reuses; a new obstacle, or a new goal, does not.
+    ms = map_state_from_occupancy(occ)
+    g = pl.GoalPoint(jnp.float32(goal[0]), jnp.float32(goal[1]), jnp.bool_(True), jnp.int32(0))
+    _, st, i0 = pl.plan_step_jit(pl.init_planner(CFG), ms, Pose2D.create(*start), g, CFG)
+    turned = Pose2D.create(start[0], start[1], start[2] + 0.5)
+    _, st1, i1 = pl.plan_step_jit(st, ms, turned, g, CFG)
+    assert not bool(i0.reused) and bool(i1.reused)
+    np.testing.assert_array_equal(np.asarray(st1.field), np.asarray(st.field))
+    blocked = map_state_from_occupancy(walls((30, 34, 20, 76), (70, 74, 0, 40)))
+    assert not bool(pl.plan_step_jit(st1, blocked, turned, g, CFG)[2].reused)
+    g2 = g._replace(x=jnp.float32(1.0))
+    assert not bool(pl.plan_step_jit(st1, ms, turned, g2, CFG)[2].reused)
 
 
 def test_planner_traversable_matches_scipy_disk_dilation():

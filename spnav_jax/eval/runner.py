@@ -363,7 +363,7 @@ def _run_batch(chunk, idx, spec, reasoner, pointer, config, scenes, logger, log_
         plan = jax.vmap(lambda _: planner_lib.init_planner(pcfg))(jnp.arange(b))
         zf, zi = jnp.zeros((b,), jnp.float32), jnp.zeros((b,), jnp.int32)
         zb = jnp.zeros((b,), jnp.bool_)
-        info = planner_lib.PlanInfo(zi, goal_pts.x, goal_pts.z, zf, zf, zf, zb, zb)
+        info = planner_lib.PlanInfo(zi, goal_pts.x, goal_pts.z, zf, zf, zf, zb, zb, zb)
     base = jax.random.key(config.seed)
     keys = jax.vmap(lambda k: jax.random.fold_in(base, k))(
         jnp.asarray(list(idx) + [0] * (b - n), jnp.uint32)
