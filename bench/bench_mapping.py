@@ -25,7 +25,6 @@ Writes bench/figures/bench_mapping.json.
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import math
 import os
@@ -326,67 +325,83 @@ def run_case(b: int, width: int, height: int, reps: int, seed: int) -> dict:
 
 
 def stages(b: int, width: int, height: int, reps: int, seed: int) -> dict:
-    """Per-frame ms of the three stages of our fuse, each jitted alone, vs memory traffic."""
-    cam = Camera.from_fov(width, height, VFOV, CAM_H, PITCH)
+    """Per-frame ms of the stages of our fuse, each jitted alone, vs memory traffic."""
+    cam = mapping._check_camera(Camera.from_fov(width, height, VFOV, CAM_H, PITCH), (b,))
     depths, poses = room_frames(b, width, height, seed)
     d = jnp.asarray(depths)
-    p = Pose2D.create(poses[:, 0], poses[:, 1], poses[:, 2])
-    s = CONFIG.size
+    p = mapping._check_pose(Pose2D.create(poses[:, 0], poses[:, 1], poses[:, 2]), (b,))
+    s, w = CONFIG.size, CONFIG.window
+    half = b // 2
+    scratch = {
+        k: jnp.zeros((n, w, w), jnp.uint8) for k, n in (("all", b), ("a", half), ("b", b - half))
+    }
+    parts = {}
 
-    @jax.jit
-    def cells(d, p):
-        return jax.vmap(lambda d1, p1: mapping._pixel_cells(d1, p1, cam, CONFIG))(d, p)
+    def frames(key, lo):
+        out = mapping._frames_jit(scratch[key], d, p, cam, np.int32(lo), CONFIG)
+        scratch[key] = jax.block_until_ready(out)[0]
+        parts[key] = out
+        return out
 
-    @jax.jit
-    def frames(flat, codes):
-        return jax.vmap(lambda f, c: mapping._frame_map(f, c, s))(flat, codes)
+    pool = mapping._pool(2)
 
-    @functools.partial(jax.jit, donate_argnums=0)
-    def update(st, fr):
-        return jax.vmap(lambda a, f: mapping._apply_frame(a, f, CONFIG))(st, fr)
+    def frames_two_threads():
+        fa = pool.submit(frames, "a", 0)
+        fb = pool.submit(frames, "b", half)
+        return fa.result(), fb.result()
 
-    flat, codes = jax.block_until_ready(cells(d, p))
-    fr = jax.block_until_ready(frames(flat, codes))
+    frames("all", 0)
+    frames_two_threads()
     st = {"s": mapping.MapState(jnp.zeros((b, s, s), jnp.float32), jnp.zeros((b, s, s), bool))}
-    st["s"] = jax.block_until_ready(update(st["s"], fr))
-    total = {"s": jax.tree.map(jnp.copy, st["s"])}
 
     def run_update():
-        st["s"] = jax.block_until_ready(update(st["s"], fr))
+        both = (parts["a"], parts["b"])
+        st["s"] = jax.block_until_ready(mapping._apply_frames_jit(st["s"], both, d, p, cam, CONFIG))
+
+    run_update()
+    total = {"s": jax.tree.map(jnp.copy, st["s"]), "one": jax.tree.map(jnp.copy, st["s"])}
 
     def run_total():
         total["s"] = jax.block_until_ready(mapping.fuse_batch(total["s"], d, p, cam, CONFIG))
 
+    def run_total_one_thread():
+        total["one"] = jax.block_until_ready(
+            mapping.fuse_batch(total["one"], d, p, cam, CONFIG, num_threads=1)
+        )
+
+    run_total()
+    run_total_one_thread()
     maps = np.zeros((b, s, s), np.float32)
     one = np.zeros((s, s), np.float32)
     dst_maps, dst_one = np.empty_like(maps), np.empty_like(one)
     t = interleaved(
         {
-            "points_and_cells": lambda: jax.block_until_ready(cells(d, p)),
-            "scatter_max": lambda: jax.block_until_ready(frames(flat, codes)),
-            "log_odds_update": run_update,
+            "points_and_window_frames_1_thread": lambda: frames("all", 0),
+            "points_and_window_frames_2_threads": frames_two_threads,
+            "window_log_odds_update": run_update,
             "fuse_batch_total": run_total,
+            "fuse_batch_total_1_thread": run_total_one_thread,
             "np_copy_B_maps": lambda: np.copyto(dst_maps, maps),
             "np_copy_one_map": lambda: [np.copyto(dst_one, one) for _ in range(b)],
         },
         reps,
     )
     per_frame_ms = {k: 1e3 * v["wall_min"] / b for k, v in t.items()}
-    # Bytes each frame must move at least: log-odds f32 read + write, explored bool read +
-    # write, the uint8 frame written (zeros), scattered into and read, depth read, the
-    # per-pixel int32 index + uint8 code written and read back by the scatter.
-    map_bytes = s * s * (4 * 2 + 1 * 2 + 1 * 3)
-    pixel_bytes = width * height * (4 + (4 + 1) * 2)
+    # Bytes each frame must move at least: the window's log-odds f32 read + write, explored
+    # bool read + write, the uint8 window frame written, scattered into and read; depth read.
+    map_bytes = w * w * (4 * 2 + 1 * 2 + 1 * 3)
+    pixel_bytes = width * height * 4
     copy_bw = 2 * maps.nbytes / (per_frame_ms["np_copy_B_maps"] * 1e-3 * b)
     copy_bw_cached = 2 * one.nbytes / (per_frame_ms["np_copy_one_map"] * 1e-3)
     return {
         "B": b,
         "image": f"{width}x{height}",
+        "window": w,
         "per_frame_ms": per_frame_ms,
-        "bytes_per_frame": {"map": map_bytes, "pixels": pixel_bytes},
+        "bytes_per_frame": {"map_window": map_bytes, "pixels": pixel_bytes},
         "copy_bandwidth_GBps": {"B_maps": copy_bw / 1e9, "one_map_in_cache": copy_bw_cached / 1e9},
         "traffic_floor_ms_at_copy_bw": 1e3 * (map_bytes + pixel_bytes) / copy_bw,
-        "update_effective_GBps": map_bytes / (per_frame_ms["log_odds_update"] * 1e-3) / 1e9,
+        "update_effective_GBps": map_bytes / (per_frame_ms["window_log_odds_update"] * 1e-3) / 1e9,
     }
 
 
@@ -435,10 +450,11 @@ def main(argv=None) -> int:
     st = stages(b_stage, 256, 256, reps, seed=7)
     print(f"\nwhat limits ours (B = {b_stage}, 256 x 256, per frame, min wall):")
     for k, v in st["per_frame_ms"].items():
-        print(f"  {k:18s} {v:7.3f} ms")
+        print(f"  {k:36s} {v:7.3f} ms")
     bw = st["copy_bandwidth_GBps"]
     print(
-        f"  bytes/frame: map {st['bytes_per_frame']['map'] / 1e6:.2f} MB, "
+        f"  bytes/frame: map window ({st['window']} cells) "
+        f"{st['bytes_per_frame']['map_window'] / 1e6:.2f} MB, "
         f"pixels {st['bytes_per_frame']['pixels'] / 1e6:.2f} MB; numpy copy bandwidth "
         f"{bw['B_maps']:.1f} GB/s (B maps), {bw['one_map_in_cache']:.1f} GB/s (one map, cached)"
     )
@@ -455,7 +471,7 @@ def main(argv=None) -> int:
         "torch_threads": torch.get_num_threads(),
         "numpy": np.__version__,
         "camera": {"vfov_deg": VFOV, "height_m": CAM_H, "pitch_deg": PITCH},
-        "map": {"size": CONFIG.size, "resolution": CONFIG.resolution},
+        "map": {"size": CONFIG.size, "resolution": CONFIG.resolution, "window": CONFIG.window},
         "reps": reps,
     }
     out = Path(args.out)

@@ -19,7 +19,11 @@ with the same shapes never recompile.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import jax
@@ -67,6 +71,13 @@ class MapConfig:
         floor-only observation (< 0).
       log_odds_min, log_odds_max: clamps, so old evidence can always be overturned.
       occupied_threshold: log-odds above which a cell counts as an obstacle (0 is p = 0.5).
+      fuse_window: side in cells of the square window a frame is fused through (None:
+        1.6 x max_depth_m, i.e. 161 cells for 5 m at 5 cm, capped at ``size``). A frame is
+        scattered into, and updates, only the window over its points' bounding box, so the
+        per-frame map traffic does not grow with the map. A frame whose points span more
+        (open space to the depth limit, a wide field of view) is fused through several
+        windows, with the same result; each extra window costs about one more frame's
+        per-pixel work. bench/README.md has the measurements behind the default.
     """
 
     size: int = 480
@@ -81,6 +92,7 @@ class MapConfig:
     log_odds_min: float = -2.0
     log_odds_max: float = 3.5
     occupied_threshold: float = 0.0
+    fuse_window: int | None = None
 
     def __post_init__(self) -> None:
         if int(self.size) != self.size or self.size < 1:
@@ -104,6 +116,16 @@ class MapConfig:
             )
         if self.origin is not None:
             object.__setattr__(self, "origin", (float(self.origin[0]), float(self.origin[1])))
+        fw = self.fuse_window
+        if fw is not None and (int(fw) != fw or fw < 1):
+            raise ValueError(f"MapConfig.fuse_window must be None or a positive integer, got {fw}")
+
+    @property
+    def window(self) -> int:
+        """The fuse window side in cells (see ``fuse_window``)."""
+        if self.fuse_window is not None:
+            return min(self.size, int(self.fuse_window))
+        return min(self.size, 2 * math.ceil(0.8 * self.max_depth_m / self.resolution) + 1)
 
     @property
     def origin_xz(self) -> tuple[float, float]:
@@ -155,14 +177,15 @@ def _ray_planes(camera: Camera) -> tuple[jax.Array, jax.Array, jax.Array]:
     return tuple(basis[k, 0] * u + basis[k, 1] * v + basis[k, 2] for k in range(3))
 
 
-def _pixel_cells(
+def _pixel_rc(
     depth: jax.Array, pose: Pose2D, camera: Camera, config: MapConfig
-) -> tuple[jax.Array, jax.Array]:
-    """Per pixel: flat map index ``row * S + col`` (``S * S``, out of range, where dropped).
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Per pixel: map row and column, and the point's code.
 
-    Returns ``flat[H, W]`` int32 in ``[0, S * S]`` and ``codes[H, W]`` uint8. The arithmetic is
-    :func:`depth_to_points` followed by eq. 7 and :func:`world_to_cell`, folded so that the
-    per-pixel work is a few multiply-adds on per-frame scalars and the per-camera rays.
+    Returns ``row[H, W]``, ``col[H, W]`` int32 (``S`` in both where the pixel is dropped) and
+    ``codes[H, W]`` uint8. The arithmetic is :func:`depth_to_points` followed by eq. 7 and
+    :func:`world_to_cell`, folded so that the per-pixel work is a few multiply-adds on
+    per-frame scalars and the per-camera rays.
     """
     s = config.size
     inv_res = 1.0 / config.resolution
@@ -188,13 +211,24 @@ def _pixel_cells(
     is_obstacle = (up >= config.obstacle_min_m) & (up <= config.obstacle_max_m)
     is_floor = up < config.floor_max_m
     keep = inside & (is_obstacle | is_floor)
-    flat = jnp.where(keep, row_f.astype(jnp.int32) * s + col_f.astype(jnp.int32), s * s)
+    row = jnp.where(keep, row_f.astype(jnp.int32), s)
+    col = jnp.where(keep, col_f.astype(jnp.int32), s)
     codes = jnp.where(
         keep,
         jnp.where(is_obstacle, jnp.uint8(CODE_OBSTACLE), jnp.uint8(CODE_FLOOR)),
         jnp.uint8(CODE_NONE),
     )
-    return flat, codes
+    return row, col, codes
+
+
+def _pixel_cells(
+    depth: jax.Array, pose: Pose2D, camera: Camera, config: MapConfig
+) -> tuple[jax.Array, jax.Array]:
+    """Per pixel: flat map index ``row * S + col`` (``S * S``, out of range, where dropped),
+    ``flat[H, W]`` int32, and ``codes[H, W]`` uint8."""
+    s = config.size
+    row, col, codes = _pixel_rc(depth, pose, camera, config)
+    return jnp.where(row < s, row * s + col, s * s), codes
 
 
 def frame_codes(
@@ -214,16 +248,6 @@ def frame_codes(
     return jnp.stack([row, col], axis=-1), codes
 
 
-def _frame_map(flat: jax.Array, codes: jax.Array, size: int) -> jax.Array:
-    """``[S, S]`` uint8: per cell the highest code of this frame's points."""
-    # Dropped pixels carry index S*S, one past the end, which mode="drop" skips. The operand is
-    # exactly S*S so the reshape is free: a spare dump slot sliced off afterwards made the
-    # following update fusion ~2x slower. Indexing the flat map with the 2-D [H, W] index
-    # array measured ~2x faster on CPU than a (row, col) scatter into [S, S].
-    frame = jnp.zeros((size * size,), jnp.uint8).at[flat].max(codes, mode="drop")
-    return frame.reshape(size, size)
-
-
 def _apply_frame(state: MapState, frame: jax.Array, config: MapConfig) -> MapState:
     delta = jnp.where(
         frame == CODE_OBSTACLE,
@@ -234,34 +258,219 @@ def _apply_frame(state: MapState, frame: jax.Array, config: MapConfig) -> MapSta
     return MapState(log_odds, state.explored | (frame > 0))
 
 
+class _Tiles(NamedTuple):
+    """Windows covering one frame's points: the bounding box corner and the tile grid."""
+
+    rmin: jax.Array
+    cmin: jax.Array
+    n_cols: jax.Array
+    count: jax.Array
+
+
+def _tiles(row: jax.Array, col: jax.Array, config: MapConfig) -> _Tiles:
+    """The bounding box of the frame's kept points, cut into fuse windows (usually one)."""
+    s, w = config.size, config.window
+    # One variadic reduction: four separate ones each recomputed the whole per-pixel
+    # arithmetic (XLA fuses it into every consumer), which cost more than the scatter.
+    # Dropped pixels hold S: never below a kept one, and -1 in the negated maxima.
+    kept = row < s
+    ops = (row, col, jnp.where(kept, -row, 1), jnp.where(kept, -col, 1))
+    init = (jnp.int32(s), jnp.int32(s), jnp.int32(1), jnp.int32(1))
+    rmin, cmin, neg_rmax, neg_cmax = jax.lax.reduce(
+        ops, init, lambda a, b: tuple(jnp.minimum(x, y) for x, y in zip(a, b, strict=True)), (0, 1)
+    )
+    rmax, cmax = -neg_rmax, -neg_cmax
+    n_rows = jnp.maximum(1, (rmax - rmin + w) // w)
+    n_cols = jnp.maximum(1, (cmax - cmin + w) // w)
+    return _Tiles(rmin, cmin, n_cols, n_rows * n_cols)
+
+
+def _tile_frame(k, tiles: _Tiles, row, col, codes, config: MapConfig):
+    """Tile ``k``: its ``[W, W]`` uint8 frame and the window corner ``(r0, c0)`` in the map.
+
+    The tile owns the cells of its nominal square (rows ``rmin + i W ..``, columns alike);
+    its window is that square moved inside the map. Cells it does not own stay 0 in its
+    frame, and a 0 leaves a cell unchanged, so overlapping windows never count twice.
+    """
+    s, w = config.size, config.window
+    a = tiles.rmin + (k // tiles.n_cols) * w
+    c = tiles.cmin + (k % tiles.n_cols) * w
+    r0, c0 = jnp.minimum(a, s - w), jnp.minimum(c, s - w)
+    own = (row >= a) & (row < a + w) & (col >= c) & (col < c + w)
+    idx = jnp.where(own, (row - r0) * w + (col - c0), w * w)
+    # Dropped pixels carry index W*W, one past the end, which mode="drop" skips. The operand is
+    # exactly W*W so the reshape is free. Indexing the flat window with the 2-D [H, W] index
+    # array measured ~2x faster on CPU than a (row, col) scatter into [W, W].
+    frame = jnp.zeros((w * w,), jnp.uint8).at[idx].max(codes, mode="drop")
+    return frame.reshape(w, w), r0, c0
+
+
+def _update_window(maps, b, frame, r0, c0, config: MapConfig):
+    """Apply one window frame to episode ``b`` of the ``[B, S, S]`` buffers, in place."""
+    log_odds, explored = maps
+    w = config.window
+    lw = jax.lax.dynamic_slice(log_odds, (b, r0, c0), (1, w, w))[0]
+    ew = jax.lax.dynamic_slice(explored, (b, r0, c0), (1, w, w))[0]
+    out = _apply_frame(MapState(lw, ew), frame, config)
+    return (
+        jax.lax.dynamic_update_slice(log_odds, out.log_odds[None], (b, r0, c0)),
+        jax.lax.dynamic_update_slice(explored, out.explored[None], (b, r0, c0)),
+    )
+
+
+def _first_window(maps, b, depth, pose: Pose2D, camera: Camera, config: MapConfig):
+    """Fuse episode ``b``'s first window into the ``[B, S, S]`` buffers; returns its count."""
+    row, col, codes = _pixel_rc(depth, pose, camera, config)
+    tiles = _tiles(row, col, config)
+    frame, r0, c0 = _tile_frame(0, tiles, row, col, codes, config)
+    return _update_window(maps, b, frame, r0, c0, config), tiles.count
+
+
+def _more_windows(maps, counts, depths, poses: Pose2D, camera: Camera, config: MapConfig):
+    """Windows 1, 2, ... of the episodes whose frames need more than one (usually none).
+
+    One flat loop over those (episode, window) pairs: a loop nested in the per-episode loop
+    measured ~8x slower for the update even when it never ran (XLA copied its carry).
+    """
+    n = counts.shape[0]
+    idx = jnp.arange(n)
+
+    def next_episode(after):
+        return jnp.min(jnp.where((idx > after) & (counts > 1), idx, n))
+
+    def body(c):
+        b, k, maps = c
+        pose = jax.tree.map(lambda leaf: leaf[b], poses)
+        row, col, codes = _pixel_rc(depths[b], pose, _episode_camera(camera, b), config)
+        frame, r0, c0 = _tile_frame(k, _tiles(row, col, config), row, col, codes, config)
+        maps = _update_window(maps, b, frame, r0, c0, config)
+        last = k + 1 >= counts[b]
+        return jnp.where(last, next_episode(b), b), jnp.where(last, 1, k + 1), maps
+
+    init = (next_episode(-1), jnp.int32(1), maps)
+    return jax.lax.while_loop(lambda c: c[0] < n, body, init)[2]
+
+
 def _fuse(
     state: MapState, depth: jax.Array, pose: Pose2D, camera: Camera, config: MapConfig
 ) -> MapState:
-    flat, codes = _pixel_cells(depth, pose, camera, config)
-    return _apply_frame(state, _frame_map(flat, codes, config.size), config)
+    batched = jax.tree.map(lambda leaf: leaf[None], (state, depth, pose))
+    cam = jax.tree.map(lambda leaf: leaf[None] if jnp.ndim(leaf) == 0 else leaf, camera)
+    return jax.tree.map(lambda leaf: leaf[0], _fuse_batch(*batched, cam, config))
 
 
 _fuse_jit = jax.jit(_fuse, static_argnames=("config",))
 
 
+def _episode_camera(camera: Camera, b) -> Camera:
+    return jax.tree.map(lambda leaf: leaf[b] if jnp.ndim(leaf) else leaf, camera)
+
+
 def _fuse_batch(
     states: MapState, depths: jax.Array, poses: Pose2D, camera: Camera, config: MapConfig
 ) -> MapState:
-    # A loop over episodes, updating the donated [B, S, S] buffers in place, measured ~25%
-    # faster than vmap at 256 x 256 (equal at 160 x 120): one episode's frame and map stay in
-    # L2 from the scatter through the update, where vmap streams all B maps through L3.
-    def episode(b, maps):
-        log_odds, explored = maps
-        cam = jax.tree.map(lambda leaf: leaf[b] if jnp.ndim(leaf) else leaf, camera)
+    # A loop over episodes, updating the donated [B, S, S] buffers in place, measured faster
+    # than vmap: one episode's window stays in cache from the scatter through the update.
+    def episode(b, acc):
+        maps, counts = acc
         pose = jax.tree.map(lambda leaf: leaf[b], poses)
-        out = _fuse(MapState(log_odds[b], explored[b]), depths[b], pose, cam, config)
-        return log_odds.at[b].set(out.log_odds), explored.at[b].set(out.explored)
+        maps, count = _first_window(maps, b, depths[b], pose, _episode_camera(camera, b), config)
+        return maps, counts.at[b].set(count)
 
     n = states.log_odds.shape[0]
-    return MapState(*jax.lax.fori_loop(0, n, episode, (states.log_odds, states.explored)))
+    init = ((states.log_odds, states.explored), jnp.zeros((n,), jnp.int32))
+    maps, counts = jax.lax.fori_loop(0, n, episode, init)
+    return MapState(*_more_windows(maps, counts, depths, poses, camera, config))
 
 
 _fuse_batch_jit = jax.jit(_fuse_batch, static_argnames=("config",), donate_argnums=(0,))
+
+
+@functools.partial(jax.jit, static_argnames=("config",), donate_argnums=(0,))
+def _frames_jit(out, depths, poses: Pose2D, camera: Camera, start, config: MapConfig):
+    """First-window frames of episodes ``start .. start + n`` into ``out[n, W, W]`` (donated),
+    and per episode ``[n, 3]`` int32 (r0, c0, window count)."""
+
+    def episode(i, acc):
+        frames, meta = acc
+        b = start + i
+        pose = jax.tree.map(lambda leaf: leaf[b], poses)
+        row, col, codes = _pixel_rc(depths[b], pose, _episode_camera(camera, b), config)
+        tiles = _tiles(row, col, config)
+        frame, r0, c0 = _tile_frame(0, tiles, row, col, codes, config)
+        return frames.at[i].set(frame), meta.at[i].set(jnp.stack([r0, c0, tiles.count]))
+
+    meta = jnp.zeros((out.shape[0], 3), jnp.int32)
+    return jax.lax.fori_loop(0, out.shape[0], episode, (out, meta))
+
+
+@functools.partial(jax.jit, static_argnames=("config",), donate_argnums=(0,))
+def _apply_frames_jit(states: MapState, parts: tuple, depths, poses, camera, config: MapConfig):
+    """The log-odds update of consecutive ``(frames[n_k, W, W], meta[n_k, 3])`` parts, in
+    place; the windows after the first (frames wider than one window) are fused here."""
+    maps, start = (states.log_odds, states.explored), 0
+    for frames, meta in parts:
+
+        def episode(i, maps, frames=frames, meta=meta, start=start):
+            return _update_window(maps, start + i, frames[i], meta[i, 0], meta[i, 1], config)
+
+        maps = jax.lax.fori_loop(0, frames.shape[0], episode, maps)
+        start += frames.shape[0]
+    counts = jnp.concatenate([meta[:, 2] for _, meta in parts])
+    return MapState(*_more_windows(maps, counts, depths, poses, camera, config))
+
+
+_POOL: ThreadPoolExecutor | None = None
+_POOL_LOCK = threading.Lock()
+_SCRATCH: dict[tuple[int, int], list[jax.Array]] = {}  # frame buffers, reused between calls
+
+
+def _take_scratch(n: int, s: int) -> jax.Array:
+    with _POOL_LOCK:
+        free = _SCRATCH.get((n, s))
+        if free:
+            return free.pop()
+    return jnp.zeros((n, s, s), jnp.uint8)
+
+
+def _give_scratch(frames: jax.Array) -> None:
+    with _POOL_LOCK:
+        free = _SCRATCH.setdefault(frames.shape[:2], [])
+        if len(free) < 4:
+            free.append(frames)
+
+
+def _pool(threads: int) -> ThreadPoolExecutor:
+    """A process-wide pool for the threaded fuse (created once; threads idle between calls)."""
+    global _POOL
+    with _POOL_LOCK:
+        if _POOL is None or _POOL._max_workers < threads:
+            _POOL = ThreadPoolExecutor(threads, thread_name_prefix="spnav-fuse")
+        return _POOL
+
+
+def _fuse_threaded(states, depths, poses, camera, config, threads: int) -> MapState:
+    """Points and scatters on ``threads`` threads (XLA releases the GIL), then one update."""
+    b = states.log_odds.shape[0]
+    bounds = [round(k * b / threads) for k in range(threads + 1)]
+    ranges = [(lo, hi) for lo, hi in zip(bounds, bounds[1:], strict=False) if hi > lo]
+    w = config.window
+    # Frame buffers are donated to the scatter and handed back after the update: allocating
+    # them per call and faulting their pages in costs about as much as the update itself.
+    futures = [
+        _pool(threads).submit(
+            lambda lo=lo, hi=hi: jax.block_until_ready(
+                _frames_jit(_take_scratch(hi - lo, w), depths, poses, camera, np.int32(lo), config)
+            )
+        )
+        for lo, hi in ranges
+    ]
+    parts = tuple(f.result() for f in futures)
+    out = _apply_frames_jit(states, parts, depths, poses, camera, config)
+    jax.block_until_ready(out)
+    for frames, _ in parts:
+        _give_scratch(frames)
+    return out
 
 
 def _check_state(state: MapState, config: MapConfig, batch_ndim: int = 0) -> None:
@@ -367,14 +576,25 @@ def fuse(
 
 
 def fuse_batch(
-    states: MapState, depths: jax.Array, poses: Pose2D, camera: Camera, config: MapConfig
+    states: MapState,
+    depths: jax.Array,
+    poses: Pose2D,
+    camera: Camera,
+    config: MapConfig,
+    *,
+    num_threads: int | None = None,
 ) -> MapState:
     """Fuse one frame per episode into a batch of maps, in place.
 
-    Equal to ``jax.vmap(fuse)`` (and to a loop of :func:`fuse`), as one jitted call (a loop
-    over the episodes inside the jit) whose state buffers are donated: ``states`` is consumed
-    (its arrays are deleted) and the returned state reuses their memory, so a B x 480 x 480
-    batch is updated without a copy.
+    Equal to ``jax.vmap(fuse)`` (and to a loop of :func:`fuse`). The state buffers are donated:
+    ``states`` is consumed (its arrays are deleted) and the returned state reuses their memory,
+    so a B x 480 x 480 batch is updated without a copy.
+
+    Called with concrete arrays on a CPU, the per-pixel work and the scatters (about 80% of
+    the time) run on ``num_threads`` Python threads, each over a share of the episodes (XLA
+    releases the GIL while it runs; one XLA call runs on one core), and then one jitted update
+    applies all frames in place. Called inside a jit (tracers), or with one thread, it is one
+    jitted loop over the episodes.
 
     Args:
       states: ``MapState`` with ``[B, S, S]`` leaves. Donated: do not use it afterwards.
@@ -382,6 +602,7 @@ def fuse_batch(
       poses: ``Pose2D`` with ``[B]`` leaves.
       camera: one camera for the batch (scalar leaves) or per episode (``[B]`` leaves).
       config: the map configuration (static).
+      num_threads: threads for the per-pixel work (default: one per available core).
 
     Returns:
       The updated ``[B, S, S]`` MapState.
@@ -392,7 +613,23 @@ def fuse_batch(
     depths = _check_depth(depths, camera, batch)
     poses = _check_pose(poses, batch)
     camera = _check_camera(camera, batch)
-    return _fuse_batch_jit(states, depths, poses, camera, config)
+    if num_threads is not None and (int(num_threads) != num_threads or num_threads < 1):
+        raise ValueError(f"num_threads must be a positive integer, got {num_threads}")
+    traced = any(
+        isinstance(leaf, jax.core.Tracer)
+        for leaf in jax.tree.leaves((states, depths, poses, camera))
+    )
+    threads = min(batch[0], num_threads or _cores())
+    if traced or threads < 2 or jax.default_backend() != "cpu":
+        return _fuse_batch_jit(states, depths, poses, camera, config)
+    return _fuse_threaded(states, depths, poses, camera, config, threads)
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
 
 
 def obstacle_probability(state: MapState) -> jax.Array:

@@ -408,6 +408,40 @@ def test_vmap_fuse_and_fuse_batch_equal_a_loop(small_config, small_camera):
         assert out.log_odds.dtype == jnp.float32 and out.explored.dtype == jnp.bool_
 
 
+@pytest.mark.parametrize("window", [5, 17, 40])
+def test_frames_wider_than_the_fuse_window_give_the_same_maps(small_config, small_camera, window):
+    """A window smaller than a frame's points: the frame is fused through several windows
+    (some overlapping at the map border), with the same maps as one window over the whole map,
+    on the threaded path, the single-loop path and under vmap."""
+    import dataclasses
+
+    whole = dataclasses.replace(small_config, fuse_window=small_config.size)
+    tiled = dataclasses.replace(small_config, fuse_window=window)
+    assert tiled.window == window and whole.window == small_config.size
+    cam = small_camera
+    states, depths, poses = batch_inputs(small_config, cam, 5, seed=4)
+    poses = poses._replace(x=poses.x.at[0].set(4.7), z=poses.z.at[0].set(-4.7))  # a corner
+    ref = mapping.fuse_batch(jax.tree.map(jnp.copy, states), depths, poses, cam, whole)
+    outs = [
+        mapping.fuse_batch(jax.tree.map(jnp.copy, states), depths, poses, cam, tiled),
+        mapping.fuse_batch(
+            jax.tree.map(jnp.copy, states), depths, poses, cam, tiled, num_threads=1
+        ),
+        mapping.fuse_batch(
+            jax.tree.map(jnp.copy, states), depths, poses, cam, tiled, num_threads=3
+        ),
+        jax.vmap(functools.partial(mapping.fuse, camera=cam, config=tiled))(states, depths, poses),
+    ]
+    assert np.asarray(ref.explored).sum() > np.asarray(states.explored).sum() + 100
+    for out in outs:
+        np.testing.assert_array_equal(np.asarray(out.log_odds), np.asarray(ref.log_odds))
+        np.testing.assert_array_equal(np.asarray(out.explored), np.asarray(ref.explored))
+    with pytest.raises(ValueError, match="fuse_window"):
+        dataclasses.replace(small_config, fuse_window=0)
+    with pytest.raises(ValueError, match="num_threads"):
+        mapping.fuse_batch(states, depths, poses, cam, tiled, num_threads=0)
+
+
 def test_fuse_and_fuse_batch_inside_an_outer_jit(small_config, small_camera):
     # The runner calls fuse_batch inside its own jitted step: the boundary checks must accept
     # tracers, and the result must equal the eager call.
@@ -483,13 +517,13 @@ def test_float32_and_no_recompilation(small_config, small_camera):
                 state, d, pose, c, MapConfig(size=96, resolution=0.1, max_depth_m=4.0)
             )
             assert state.log_odds.dtype == jnp.float32 and state.explored.dtype == jnp.bool_
-    assert [n for n in compiles if "fuse" in n] == []
+    assert [n for n in compiles if "fuse" in n or "frames" in n] == []
     states, depths, poses = batch_inputs(cfg, cam, 3)
     states = mapping.fuse_batch(states, depths, poses, cam, cfg)
     with count_compiles() as compiles:
         for _ in range(3):
             states = mapping.fuse_batch(states, np.asarray(depths, np.float64), poses, cam, cfg)
-    assert [n for n in compiles if "fuse" in n] == []
+    assert [n for n in compiles if "fuse" in n or "frames" in n] == []
 
 
 @pytest.mark.slow
