@@ -70,9 +70,10 @@ class RunConfig:
       camera: the agent's camera (the dataset's: 256 x 256, 90 degree FOV, 1.5 m, 30 degree pitch).
       seed: randomness of the Random navigator.
       planner: the Map-to-Action planner configuration (None: the planner's defaults).
-      compact: when at most half the lanes are still running, re-pack them into a batch half
-        the size (sizes ``batch_size, ceil(batch_size / 2), ..., min_bucket``: each compiles
-        once), so finished episodes stop costing rendering and planning.
+      compact: when few enough lanes are still running, re-pack them into the next smaller
+        batch (sizes ``b, 3b/4, b/2, 3b/8, b/4, ...`` rounded up, down to ``min_bucket``, for
+        the ``b`` lanes of a group: each compiles once), so finished episodes stop costing
+        rendering and planning.
       min_bucket: the smallest compacted batch.
       threads: lane groups the ``batch_size`` episodes in flight are split into, each stepped
         in lockstep by its own Python thread (XLA releases the GIL while a step runs, so on a
@@ -487,11 +488,15 @@ def _point_goals(chunk, sc, spec, reasoner, pointer, obs, cam, b):
 
 
 def _buckets(b: int, min_bucket: int) -> list[int]:
-    """Batch sizes the runner compacts to: b, ceil(b / 2), ... down to ``min_bucket``."""
+    """Batch sizes the runner compacts to: b, 3b/4, b/2, 3b/8, b/4, ... (rounded up) down to
+    ``min_bucket``; steps in quarter powers of two keep at least ~3/4 of the lanes busy."""
     out, k = [b], b
     while k > min_bucket:
-        k = max(min_bucket, math.ceil(k / 2))
-        out.append(k)
+        nxt = max(min_bucket, math.ceil(k * 3 / 4) if k & (k - 1) == 0 else math.ceil(k * 2 / 3))
+        if nxt >= k:
+            break
+        out.append(nxt)
+        k = nxt
     return out
 
 

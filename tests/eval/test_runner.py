@@ -135,3 +135,17 @@ def test_scene_too_large_for_map(tiny_episodes, small_run):
             small_map,
             scene_loader=generate_scene,
         )
+
+
+def test_compaction_buckets():
+    assert runner._buckets(16, 4) == [16, 12, 8, 6, 4]
+    assert runner._buckets(32, 4) == [32, 24, 16, 12, 8, 6, 4]
+    assert runner._buckets(3, 4) == [3]
+    for b in range(1, 70):
+        sizes = runner._buckets(b, 4)
+        assert sizes[0] == b and sizes == sorted(sizes, reverse=True)
+        assert all(k >= min(b, 4) for k in sizes)
+        # consecutive sizes keep at least 2/3 of the lanes of the larger one busy
+        assert all(
+            small >= 2 * large / 3 - 1 for large, small in zip(sizes[:-1], sizes[1:], strict=True)
+        )
