@@ -5,15 +5,18 @@ one-byte code (0 ignored, 1 floor, 2 obstacle) and scatter-maxed into its map ce
 holds any obstacle point this frame is an obstacle hit, a cell with only floor points a miss. Then
 one fused elementwise pass adds ``log_odds_hit`` or ``log_odds_miss`` and clamps. Because misses
 subtract evidence, a cell seen occupied once and free many times ends free (unlike a max map).
+Both passes work on a ``MapConfig.window``-sized square over the bounding box of the frame's
+points (several squares for a frame that spans more), not on the whole map: cells outside it
+would get a zero code, which leaves them unchanged.
 
 Outside the map: points whose cell falls outside ``[0, size)`` are dropped, never wrapped. A pose
 outside the map is allowed: only the points that land inside the map are fused (possibly none,
 leaving the state unchanged).
 
 ``fuse`` handles one episode (vmap it, or call it inside your own jit); ``fuse_batch`` is the
-batched fast path: one jit over ``[B, ...]`` with donated state buffers (an in-place update).
-Both check shapes and dtypes at the Python boundary and cast leaves to float32 there, so calls
-with the same shapes never recompile.
+batched fast path over ``[B, ...]`` with donated state buffers (an in-place update), which
+outside a jit spreads the per-pixel work over the CPU cores. Both check shapes and dtypes at the
+Python boundary and cast leaves to float32 there, so calls with the same shapes never recompile.
 """
 
 from __future__ import annotations
@@ -330,7 +333,7 @@ def _more_windows(maps, counts, depths, poses: Pose2D, camera: Camera, config: M
     """Windows 1, 2, ... of the episodes whose frames need more than one (usually none).
 
     One flat loop over those (episode, window) pairs: a loop nested in the per-episode loop
-    measured ~8x slower for the update even when it never ran (XLA copied its carry).
+    measured ~6x slower for the update even when it never ran (XLA copied its carry).
     """
     n = counts.shape[0]
     idx = jnp.arange(n)

@@ -23,7 +23,10 @@ One step, for one episode (vmap / lax.map it for a batch, see :func:`plan_batch`
    reachable free cell that minimises (snap_weight * distance to the goal point + path length):
    with the default weight that is, up to a detour of snap_weight metres per metre gained, the
    reachable cell nearest the goal *point* (not the one nearest the agent).
-4. Distance field (:func:`spnav_jax.eikonal.distance_sweep`, scikit-fmm's order-1 scheme).
+4. Distance field (:func:`spnav_jax.eikonal.distance_sweep`, scikit-fmm's order-1 scheme). When
+   the traversable grid and the goal are the same as at the previous step (a turn in place, a
+   move through open space), the previous field is reused: a new solve would return it exactly
+   (``PlannerConfig.reuse_field``; ``PlanInfo.reused`` says when).
 5. Waypoint: the cell with the smallest field value within ``step_m`` of the agent.
 6. Eq. 8: the waypoint's angle relative to the heading (theta counter-clockwise, so a positive
    angle means the waypoint is to the left): within +-forward_tolerance_deg MoveAhead, else turn
