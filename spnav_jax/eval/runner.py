@@ -12,6 +12,12 @@ Per batch (``RunConfig.batch_size`` episodes; the last batch is padded, so nothi
    frames. Finished and padding episodes are frozen by the simulator; the loop ends when all are
    done or after ``max_steps`` actions (an episode cut off there has not called Done: failure).
 
+Threads: the ``batch_size`` episodes in flight are split into ``RunConfig.lane_groups()``
+lockstep batches (one per core by default), each stepped by its own Python thread; XLA releases
+the GIL while a step runs, so on a CPU the groups run on separate cores. A thread that finishes
+its batch takes the next one. The host calls (reasoner, pointer, logger, scene loading) run
+under one lock, one at a time; results do not depend on the number of threads.
+
 Maps are per episode and centred on the house: the fixed ``MapConfig`` (``map_size`` cells of
 ``map_resolution``, origin at -extent/2) sees each episode's world shifted by the centre of its
 scene bounds, so houses up to ``map_size * map_resolution`` metres fit without any per-scene
