@@ -280,8 +280,8 @@ def group_size(h: int, w: int) -> int:
 def _sweep_groups(trav, goal, init, *, max_sweeps: int):
     """``[B, H, W]`` maps solved as a ``lax.map`` over interleaved groups of :func:`group_size`.
 
-    The batch is padded to a multiple of ``group`` with empty maps (no source: they add nothing
-    to a group's work). Returns ``(dist[B, H, W], converged[B], sweeps[B])`` in cell units.
+    The batch is padded to a multiple of the group size with empty maps (no source: they add
+    nothing to a group's work). Returns ``(dist[B, H, W], converged[B], sweeps[B])`` in cell units.
     """
     b, h, w = trav.shape
     m = max(1, min(group_size(h, w), b))
