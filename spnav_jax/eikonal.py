@@ -581,12 +581,18 @@ def distance(
         with ThreadPoolExecutor(threads) as pool:
             parts = list(pool.map(solve_units, shares))
         order = [u for share in shares for u in share]
-    outs = [o for part in parts for o in part]
-    perm = np.argsort(np.concatenate([np.asarray(u) for u in order]), kind="stable")
-    dist = jnp.concatenate([o[0] for o in outs])[perm].reshape(trav.shape)
+    # Units are consecutive ranges: put them back in order, then one concatenation (a gather
+    # by a permutation would copy the whole batch once more).
+    outs = [
+        o
+        for _, o in sorted(
+            zip(order, (o for p in parts for o in p), strict=True), key=lambda uo: uo[0].start
+        )
+    ]
+    dist = jnp.concatenate([o[0] for o in outs]).reshape(trav.shape)
     info = DistanceInfo(
-        jnp.concatenate([o[1] for o in outs])[perm].reshape(lead),
-        jnp.concatenate([o[2] for o in outs])[perm].reshape(lead),
+        jnp.concatenate([o[1] for o in outs]).reshape(lead),
+        jnp.concatenate([o[2] for o in outs]).reshape(lead),
     )
     if not bool(jnp.all(info.converged)):
         logger.warning("eikonal %s solve hit max_iters=%s before converging", backend, max_iters)
