@@ -424,6 +424,7 @@ def _apply_frames_jit(states: MapState, parts: tuple, depths, poses, camera, con
 
 
 _POOL: ThreadPoolExecutor | None = None
+_POOL_PID = -1
 _POOL_LOCK = threading.Lock()
 _SCRATCH: dict[tuple[int, int], list[jax.Array]] = {}  # frame buffers, reused between calls
 
@@ -444,11 +445,15 @@ def _give_scratch(frames: jax.Array) -> None:
 
 
 def _pool(threads: int) -> ThreadPoolExecutor:
-    """A process-wide pool for the threaded fuse (created once; threads idle between calls)."""
-    global _POOL
+    """A process-wide pool for the threaded fuse (created once; threads idle between calls).
+
+    A forked child gets a new pool: it inherits the parent's pool object but not its threads.
+    """
+    global _POOL, _POOL_PID
     with _POOL_LOCK:
-        if _POOL is None or _POOL._max_workers < threads:
+        if _POOL is None or _POOL._max_workers < threads or _POOL_PID != os.getpid():
             _POOL = ThreadPoolExecutor(threads, thread_name_prefix="spnav-fuse")
+            _POOL_PID = os.getpid()
         return _POOL
 
 

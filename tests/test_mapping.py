@@ -442,6 +442,14 @@ def test_frames_wider_than_the_fuse_window_give_the_same_maps(small_config, smal
         mapping.fuse_batch(states, depths, poses, cam, tiled, num_threads=0)
 
 
+def test_fuse_pool_is_per_process(monkeypatch):
+    pool = mapping._pool(2)
+    assert mapping._pool(2) is pool  # reused between calls
+    monkeypatch.setattr(mapping, "_POOL_PID", -2)  # as if this were a forked child
+    fresh = mapping._pool(2)
+    assert fresh is not pool and fresh.submit(lambda: 7).result() == 7
+
+
 def test_fuse_and_fuse_batch_inside_an_outer_jit(small_config, small_camera):
     # The runner calls fuse_batch inside its own jitted step: the boundary checks must accept
     # tracers, and the result must equal the eager call.
