@@ -321,12 +321,18 @@ def _update_window(maps, b, frame, r0, c0, config: MapConfig):
     )
 
 
-def _first_window(maps, b, depth, pose: Pose2D, camera: Camera, config: MapConfig):
-    """Fuse episode ``b``'s first window into the ``[B, S, S]`` buffers; returns its count."""
-    row, col, codes = _pixel_rc(depth, pose, camera, config)
+def _window_frame(k, b, depths, poses: Pose2D, camera: Camera, config: MapConfig):
+    """Window ``k`` of episode ``b``'s frame: ``(frame [W, W], r0, c0, window count)``."""
+    pose = jax.tree.map(lambda leaf: leaf[b], poses)
+    row, col, codes = _pixel_rc(depths[b], pose, _episode_camera(camera, b), config)
     tiles = _tiles(row, col, config)
-    frame, r0, c0 = _tile_frame(0, tiles, row, col, codes, config)
-    return _update_window(maps, b, frame, r0, c0, config), tiles.count
+    return (*_tile_frame(k, tiles, row, col, codes, config), tiles.count)
+
+
+def _first_window(maps, b, depths, poses: Pose2D, camera: Camera, config: MapConfig):
+    """Fuse episode ``b``'s first window into the ``[B, S, S]`` buffers; returns its count."""
+    frame, r0, c0, count = _window_frame(0, b, depths, poses, camera, config)
+    return _update_window(maps, b, frame, r0, c0, config), count
 
 
 def _more_windows(maps, counts, depths, poses: Pose2D, camera: Camera, config: MapConfig):
@@ -343,9 +349,7 @@ def _more_windows(maps, counts, depths, poses: Pose2D, camera: Camera, config: M
 
     def body(c):
         b, k, maps = c
-        pose = jax.tree.map(lambda leaf: leaf[b], poses)
-        row, col, codes = _pixel_rc(depths[b], pose, _episode_camera(camera, b), config)
-        frame, r0, c0 = _tile_frame(k, _tiles(row, col, config), row, col, codes, config)
+        frame, r0, c0, _ = _window_frame(k, b, depths, poses, camera, config)
         maps = _update_window(maps, b, frame, r0, c0, config)
         last = k + 1 >= counts[b]
         return jnp.where(last, next_episode(b), b), jnp.where(last, 1, k + 1), maps
@@ -376,8 +380,7 @@ def _fuse_batch(
     # than vmap: one episode's window stays in cache from the scatter through the update.
     def episode(b, acc):
         maps, counts = acc
-        pose = jax.tree.map(lambda leaf: leaf[b], poses)
-        maps, count = _first_window(maps, b, depths[b], pose, _episode_camera(camera, b), config)
+        maps, count = _first_window(maps, b, depths, poses, camera, config)
         return maps, counts.at[b].set(count)
 
     n = states.log_odds.shape[0]
@@ -396,12 +399,8 @@ def _frames_jit(out, depths, poses: Pose2D, camera: Camera, start, config: MapCo
 
     def episode(i, acc):
         frames, meta = acc
-        b = start + i
-        pose = jax.tree.map(lambda leaf: leaf[b], poses)
-        row, col, codes = _pixel_rc(depths[b], pose, _episode_camera(camera, b), config)
-        tiles = _tiles(row, col, config)
-        frame, r0, c0 = _tile_frame(0, tiles, row, col, codes, config)
-        return frames.at[i].set(frame), meta.at[i].set(jnp.stack([r0, c0, tiles.count]))
+        frame, r0, c0, count = _window_frame(0, start + i, depths, poses, camera, config)
+        return frames.at[i].set(frame), meta.at[i].set(jnp.stack([r0, c0, count]))
 
     meta = jnp.zeros((out.shape[0], 3), jnp.int32)
     return jax.lax.fori_loop(0, out.shape[0], episode, (out, meta))
