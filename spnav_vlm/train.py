@@ -23,13 +23,11 @@ shuffle); a dataset smaller than one effective batch is cycled.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import logging
 import math
 import shutil
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +35,7 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-__all__ = ["TrainConfig", "load_conversations", "latest_checkpoint", "train", "main"]
+__all__ = ["TrainConfig", "load_conversations", "latest_checkpoint", "train"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -272,72 +270,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     return {"step": step, "losses": losses, "checkpoint": str(last_ckpt) if last_ckpt else None}
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="python -m spnav_vlm.train", description="Fine-tune NaviPoint (Qwen2.5-VL)."
-    )
-    p.add_argument("--data", required=True, help="dataset directory with qa.jsonl")
-    p.add_argument("--model", required=True, help="local Qwen2.5-VL checkpoint directory")
-    p.add_argument("--out", required=True, help="output directory for checkpoints")
-    p.add_argument("--lr", type=float, default=1e-5)
-    p.add_argument("--weight-decay", type=float, default=0.0)
-    p.add_argument("--effective-batch", type=int, default=32)
-    p.add_argument("--micro-batch", type=int, default=4)
-    p.add_argument("--epochs", type=int, default=1)
-    p.add_argument("--max-steps", type=int, default=None)
-    p.add_argument("--save-every", type=int, default=500)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--dtype", default="auto", help="auto, float32, bfloat16, float16")
-    p.add_argument("--min-pixels", type=int, default=None)
-    p.add_argument("--max-pixels", type=int, default=None)
-    p.add_argument("--freeze-vision", action="store_true")
-    p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
-    p.add_argument("--max-grad-norm", type=float, default=1.0)
-    p.add_argument("--no-progress", action="store_true")
-    return p
-
-
-def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    try:
-        cfg = TrainConfig(
-            data=args.data,
-            model=args.model,
-            out=args.out,
-            lr=args.lr,
-            weight_decay=args.weight_decay,
-            effective_batch=args.effective_batch,
-            micro_batch=args.micro_batch,
-            epochs=args.epochs,
-            max_steps=args.max_steps,
-            save_every=args.save_every,
-            seed=args.seed,
-            device=args.device,
-            dtype=args.dtype,
-            min_pixels=args.min_pixels,
-            max_pixels=args.max_pixels,
-            freeze_vision=args.freeze_vision,
-            resume=args.resume,
-            max_grad_norm=args.max_grad_norm,
-            progress=not args.no_progress,
-        )
-        result = train(cfg)
-    except (ValueError, FileNotFoundError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    print(
-        json.dumps(
-            {
-                "step": result["step"],
-                "checkpoint": result["checkpoint"],
-                "last_loss": result["losses"][-1] if result["losses"] else None,
-            }
-        )
-    )
-    return 0
-
-
 if __name__ == "__main__":
-    sys.exit(main())
+    from spnav_vlm.train_cli import train_main
+
+    raise SystemExit(train_main())

@@ -15,13 +15,11 @@ is used for accuracy and as the training target when present.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import logging
 import math
 import re
-import sys
 import time
 from pathlib import Path
 
@@ -50,7 +48,6 @@ __all__ = [
     "pointing_hits",
     "evaluate",
     "train",
-    "main",
 ]
 
 _POINT_RE = re.compile(r"\(\s*([-+0-9.eE]+)\s*,\s*([-+0-9.eE]+)\s*\)")
@@ -681,97 +678,7 @@ def train(
     return metrics
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m spnav_vlm.train_lite", description=__doc__.split("\n")[0]
-    )
-    p.add_argument("--data", required=True, help="train QA directory (qa.jsonl + images/)")
-    p.add_argument("--out", required=True, help="checkpoint directory")
-    p.add_argument("--val", default=None, help="validation QA directory (default: none)")
-    p.add_argument("--epochs", type=int, default=TrainConfig.epochs)
-    p.add_argument("--batch", type=int, default=TrainConfig.batch)
-    p.add_argument(
-        "--steps", type=int, default=None, help="optimisation steps (overrides --epochs)"
-    )
-    p.add_argument("--lr", type=float, default=TrainConfig.lr)
-    p.add_argument("--seed", type=int, default=TrainConfig.seed)
-    p.add_argument("--resume", action="store_true", help="continue from OUT/train_state.pt")
-    p.add_argument(
-        "--init", default=None, help="start from this checkpoint's weights (fresh schedule)"
-    )
-    p.add_argument("--max-minutes", type=float, default=None, help="stop (and save) after M min")
-    p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
-    p.add_argument("--image-size", type=int, default=NaviPointLiteConfig.image_size)
-    p.add_argument("--limit", type=int, default=None, help="use the first N QA pairs only")
-    p.add_argument(
-        "--render-masks",
-        choices=("none", "val", "all"),
-        default="none",
-        help="rebuild exact target masks from the splits' Parquet by re-rendering: for the "
-        "validation accuracy (val) and also as training targets (all); without them the target "
-        "is blobs at the answer points and a hit is a point within the hit radius of one",
-    )
-    p.add_argument("-v", "--verbose", action="store_true")
-    args = p.parse_args(argv)
-    logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.INFO,
-        format="%(levelname)s %(name)s: %(message)s",
-    )
-    torch.set_num_threads(max(1, args.threads))
-    for d in [args.data] + ([args.val] if args.val else []):
-        if not (Path(d) / "qa.jsonl").is_file():
-            p.error(f"no qa.jsonl in {d}")
-    if args.epochs < 1 or args.batch < 1 or args.lr <= 0:
-        p.error("--epochs and --batch must be >= 1 and --lr > 0")
-    model_cfg = NaviPointLiteConfig(image_size=args.image_size, heatmap_size=args.image_size // 2)
-    feat = TextFeaturizer()
-
-    def masks(d, which):
-        return render_target_masks(d, progress=True) if args.render_masks in which else None
-
-    train_set = load_qa_set(
-        args.data,
-        feat,
-        args.image_size,
-        args.limit,
-        progress=True,
-        target_masks=masks(args.data, ("all",)),
-    )
-    val_set = None
-    if args.val:
-        val_set = load_qa_set(
-            args.val,
-            feat,
-            args.image_size,
-            progress=True,
-            target_masks=masks(args.val, ("val", "all")),
-        )
-    cfg = TrainConfig(
-        epochs=args.epochs, batch=args.batch, lr=args.lr, seed=args.seed, max_steps=args.steps
-    )
-    extra = {
-        "data": str(args.data),
-        "val_data": args.val,
-        "n_train": len(train_set.records),
-        "n_train_images": int(len(train_set.images)),
-        "render_masks": args.render_masks,
-        "argv": list(argv) if argv is not None else sys.argv[1:],
-    }
-    metrics = train(
-        train_set,
-        args.out,
-        cfg,
-        model_cfg,
-        val_set,
-        args.resume,
-        args.max_minutes,
-        progress=True,
-        extra_meta=extra,
-        init_from=args.init,
-    )
-    print(json.dumps(metrics, indent=2))
-    return 0
-
-
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from spnav_vlm.train_cli import train_lite_main
+
+    raise SystemExit(train_lite_main())

@@ -14,6 +14,7 @@ from PIL import Image
 from spnav_jax.eval.protocols import GoalDescription, Pointer, PointResult
 from spnav_vlm import navipoint_lite as npl
 from spnav_vlm import train_lite as tl
+from spnav_vlm.train_cli import train_lite_main
 
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "navipoint_lite"
 SMALL = npl.NaviPointLiteConfig(
@@ -301,13 +302,13 @@ def test_cli_trains_and_resumes(toy, tmp_path, monkeypatch):
         "--limit",
         "64",
     ]
-    assert tl.main(args + ["--epochs", "1"]) == 0
-    assert tl.main(args + ["--epochs", "2", "--resume"]) == 0
+    assert train_lite_main(args + ["--epochs", "1"]) == 0
+    assert train_lite_main(args + ["--epochs", "2", "--resume"]) == 0
     hist = json.loads((tmp_path / "o" / "metrics.json").read_text())["history"]
     assert [h["epoch"] for h in hist] == [1, 2]
     assert "accuracy" in hist[-1]["val"]
     with pytest.raises(SystemExit):
-        tl.main(["--data", str(tmp_path / "none"), "--out", str(tmp_path / "x")])
+        train_lite_main(["--data", str(tmp_path / "none"), "--out", str(tmp_path / "x")])
 
 
 # --- the committed checkpoint --------------------------------------------------------------------

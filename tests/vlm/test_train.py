@@ -9,7 +9,8 @@ torch = pytest.importorskip("torch")
 pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
 from spnav_vlm.navipoint import build_inputs, load_image_processor  # noqa: E402
-from spnav_vlm.train import TrainConfig, latest_checkpoint, load_conversations, main, train  # noqa: E402
+from spnav_vlm.train import TrainConfig, latest_checkpoint, load_conversations, train  # noqa: E402
+from spnav_vlm.train_cli import train_main as main  # noqa: E402
 
 
 def _write_dataset(root, n=4, seed=0):
