@@ -67,8 +67,8 @@ class KinematicSim:
         return pose
 
 
-def rollout(occ_map, occ_true, start, goal_xz, max_steps=200, config=CFG):
-    sim = KinematicSim(occ_true)
+def rollout(occ_map, occ_true, start, goal_xz, max_steps=200, config=CFG, sim_radius=0.15):
+    sim = KinematicSim(occ_true, radius=sim_radius)
     ms = map_state_from_occupancy(occ_map)
     state = pl.init_planner(config)
     goal = pl.GoalPoint(
@@ -389,19 +389,13 @@ def test_default_radius_keeps_open_a_door_a_sim_agent_fits():
     # ceil(0.18 / 0.05) = 4 cells closed it (the old default); the default 0.15 m keeps it open.
     occ = walls((46, 50, 0, 44), (46, 50, 52, SIZE))
     start, goal = (2.4, 1.0, math.radians(90)), (2.4, 4.0)
-    sim_true = KinematicSim(occ, radius=0.18)
     ms = map_state_from_occupancy(occ)
     g = pl.GoalPoint(jnp.float32(goal[0]), jnp.float32(goal[1]), jnp.bool_(True), jnp.int32(0))
     old = pl.PlannerConfig(map=MAPCFG, agent_radius_m=0.18, fallback_radius_m=None)
     _, _, info = pl.plan_step_jit(pl.init_planner(old), ms, Pose2D.create(*start), g, old)
     assert int(info.status) == pl.STATUS_UNREACHABLE
-    pose, state = start, pl.init_planner(CFG)
-    for _ in range(60):
-        a, state, info = pl.plan_step_jit(state, ms, Pose2D.create(*pose), g, CFG)
-        if int(a) == pl.DONE:
-            break
-        pose = sim_true.step(pose, int(a))
-    assert int(info.status) == pl.STATUS_REACHED
+    pose, _, infos, _ = rollout(occ, occ, start, goal, max_steps=60, sim_radius=0.18)
+    assert int(infos[-1].status) == pl.STATUS_REACHED
     assert math.hypot(pose[0] - goal[0], pose[1] - goal[1]) <= CFG.stop_radius_m
 
 
@@ -456,14 +450,8 @@ def test_unreachable_goal_replans_with_the_fallback_radius():
     none = pl.PlannerConfig(map=MAPCFG, fallback_radius_m=None)
     _, _, info = pl.plan_step_jit(pl.init_planner(none), ms, Pose2D.create(*start), g, none)
     assert int(info.status) == pl.STATUS_UNREACHABLE
-    sim_true = KinematicSim(occ, radius=0.12)
-    pose, state = start, pl.init_planner(CFG)
-    for _ in range(60):
-        a, state, info = pl.plan_step_jit(state, ms, Pose2D.create(*pose), g, CFG)
-        if int(a) == pl.DONE:
-            break
-        pose = sim_true.step(pose, int(a))
-    assert int(info.status) == pl.STATUS_REACHED
+    pose, _, infos, _ = rollout(occ, occ, start, goal, max_steps=60, sim_radius=0.12)
+    assert int(infos[-1].status) == pl.STATUS_REACHED
     assert math.hypot(pose[0] - goal[0], pose[1] - goal[1]) <= CFG.stop_radius_m
 
 
