@@ -50,107 +50,17 @@ def _frames(data: str):
         yield e, rgb, np.asarray(masks[e.episode_id], bool)
 
 
-def _fit_logistic(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
-    """Two-parameter logistic regression (Newton steps, a small ridge for separable data)."""
-    a, b = 1.0, 0.0
-    for _ in range(50):
-        z = a * x + b
-        p = 1 / (1 + np.exp(-z))
-        g = np.array([np.sum((p - y) * x) + 1e-3 * a, np.sum(p - y) + 1e-3 * b])
-        w = p * (1 - p)
-        h = np.array([[np.sum(w * x * x) + 1e-3, np.sum(w * x)], [np.sum(w * x), np.sum(w) + 1e-3]])
-        step = np.linalg.solve(h, g)
-        a, b = a - step[0], b - step[1]
-        if np.abs(step).max() < 1e-8:
-            break
-    return float(a), float(b)
-
-
-def cmd_calibrate(args) -> int:
+def _reliability_plot(rows, ece: float, label: str, path: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from spnav_vlm.navipoint_lite import NaviPointLitePointer
-
-    ptr = NaviPointLitePointer()
-    mass, label, kind = [], [], []
-    for data, visible in ((args.visible, True), (args.hidden, False)):
-        for e, rgb, mask in _frames(data):
-            goal = e.goal_description()
-            mass.append(ptr.raw_confidence(rgb, goal))
-            ok = False
-            if visible:
-                u, v = ptr(rgb, goal).points_uv[0]
-                iv, iu = min(int(v), mask.shape[0] - 1), min(int(u), mask.shape[1] - 1)
-                ok = bool(mask[iv, iu])
-            label.append(ok)
-            kind.append(e.kind)
-    m = np.clip(np.asarray(mass), 1e-6, 1 - 1e-6)
-    x, y = np.log(m / (1 - m)), np.asarray(label, float)
-    n = len(x)
-    fold = np.arange(n) % 2
-    oof = np.zeros(n)
-    for k in (0, 1):
-        a, b = _fit_logistic(x[fold != k], y[fold != k])
-        oof[fold == k] = 1 / (1 + np.exp(-(a * x[fold == k] + b)))
-    a, b = _fit_logistic(x, y)
-    conf = 1 / (1 + np.exp(-(a * x + b)))
-    # threshold: the calibrated confidence that maximises balanced accuracy on val
-    best_t, best_ba = 0.5, -1.0
-    for t in np.linspace(0.05, 0.95, 91):
-        pos, neg = y == 1, y == 0
-        tpr = np.mean(conf[pos] >= t) if pos.any() else 0.0
-        tnr = np.mean(conf[neg] < t) if neg.any() else 0.0
-        if (tpr + tnr) / 2 > best_ba:
-            best_t, best_ba = float(t), float((tpr + tnr) / 2)
-    # the same on the raw peak mass (what the pointer reports with the identity calibration)
-    raw_t, raw_ba = 0.5, -1.0
-    for t in np.linspace(0.02, 0.98, 97):
-        tpr = np.mean(m[y == 1] >= t) if (y == 1).any() else 0.0
-        tnr = np.mean(m[y == 0] < t) if (y == 0).any() else 0.0
-        if (tpr + tnr) / 2 > raw_ba:
-            raw_t, raw_ba = float(t), float((tpr + tnr) / 2)
-    bins = np.linspace(0, 1, 11)
-    rows = []
-    for lo, hi in zip(bins[:-1], bins[1:], strict=True):
-        sel = (oof >= lo) & (oof < hi if hi < 1 else oof <= hi)
-        rows.append(
-            {
-                "bin": [float(lo), float(hi)],
-                "n": int(sel.sum()),
-                "mean_confidence": float(oof[sel].mean()) if sel.any() else None,
-                "frequency": float(y[sel].mean()) if sel.any() else None,
-            }
-        )
-    ece = sum(r["n"] / n * abs(r["mean_confidence"] - r["frequency"]) for r in rows if r["n"] > 0)
-    raw_auc = _auc(m, y)
-    out = {
-        "frames": n,
-        "positives": int(y.sum()),
-        "visible_frames": int(sum(1 for _ in range(0))),
-        "scale": a,
-        "bias": b,
-        "threshold": best_t,
-        "balanced_accuracy": best_ba,
-        "ece_out_of_fold": float(ece),
-        "auc_raw_mass": raw_auc,
-        "threshold_raw_mass": raw_t,
-        "balanced_accuracy_raw_mass": raw_ba,
-        "visible_on_goal": int(y.sum()),
-        "mean_raw_mass_positive": float(m[y == 1].mean()) if (y == 1).any() else None,
-        "mean_raw_mass_negative": float(m[y == 0].mean()) if (y == 0).any() else None,
-        "reliability_out_of_fold": rows,
-    }
-    out.pop("visible_frames")
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out + ".json").write_text(json.dumps(out, indent=2) + "\n")
     fig, ax = plt.subplots(figsize=(4, 4))
     xs = [r["mean_confidence"] for r in rows if r["n"]]
     ys = [r["frequency"] for r in rows if r["n"]]
     ax.plot([0, 1], [0, 1], "k--", lw=1)
-    ax.plot(xs, ys, "o-", label=f"NaviPoint-lite (ECE {ece:.3f})")
+    ax.plot(xs, ys, "o-", label=f"{label} (ECE {ece:.3f})")
     for r in rows:
         if r["n"]:
             ax.annotate(str(r["n"]), (r["mean_confidence"], r["frequency"]), fontsize=7)
@@ -159,16 +69,171 @@ def cmd_calibrate(args) -> int:
     ax.set_title("val: visible + hidden start frames", fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(args.out + ".png", dpi=120)
+    fig.savefig(path, dpi=120)
+
+
+def _on_mask(res, mask: np.ndarray) -> bool:
+    if not res.ok:
+        return False
+    u, v = res.points_uv[0]
+    return bool(mask[min(int(v), mask.shape[0] - 1), min(int(u), mask.shape[1] - 1)])
+
+
+def cmd_calibrate(args) -> int:
+    if args.pointer == "seg-pointer":
+        return _calibrate_seg(args)
+    from spnav_jax.eval import calibration as cal
+    from spnav_vlm.navipoint_lite import NaviPointLitePointer
+
+    ptr = NaviPointLitePointer()
+    mass, label = [], []
+    for data, visible in ((args.visible, True), (args.hidden, False)):
+        for e, rgb, mask in _frames(data):
+            goal = e.goal_description()
+            mass.append(ptr.raw_confidence(rgb, goal))
+            label.append(visible and _on_mask(ptr(rgb, goal), mask))
+    m = np.clip(np.asarray(mass), 1e-6, 1 - 1e-6)
+    x, y = np.log(m / (1 - m)), np.asarray(label, float)
+    n = len(x)
+    ridge = 1e-3 / n  # a ridge of 1e-3 on the summed log-likelihood
+    oof = cal.out_of_fold(x, y, folds=2, ridge=ridge)
+    w, b = cal.fit_logistic(x, y, ridge=ridge)
+    conf = cal.predict(x, w, b)
+    best_t, best_ba = cal.balanced_threshold(conf, y, np.linspace(0.05, 0.95, 91))
+    # the same on the raw peak mass (what the pointer reports with the identity calibration)
+    raw_t, raw_ba = cal.balanced_threshold(m, y, np.linspace(0.02, 0.98, 97))
+    rows = cal.reliability(oof, y)
+    ece = cal.expected_calibration_error(rows)
+    out = {
+        "frames": n,
+        "positives": int(y.sum()),
+        "scale": float(w[0]),
+        "bias": b,
+        "threshold": best_t,
+        "balanced_accuracy": best_ba,
+        "ece_out_of_fold": ece,
+        "auc_raw_mass": cal.auc(m, y),
+        "threshold_raw_mass": raw_t,
+        "balanced_accuracy_raw_mass": raw_ba,
+        "visible_on_goal": int(y.sum()),
+        "mean_raw_mass_positive": float(m[y == 1].mean()) if (y == 1).any() else None,
+        "mean_raw_mass_negative": float(m[y == 0].mean()) if (y == 0).any() else None,
+        "reliability_out_of_fold": rows,
+    }
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out + ".json").write_text(json.dumps(out, indent=2) + "\n")
+    _reliability_plot(rows, ece, "NaviPoint-lite", args.out + ".png")
     print(json.dumps({k: v for k, v in out.items() if k != "reliability_out_of_fold"}, indent=2))
     return 0
 
 
-def _auc(score: np.ndarray, y: np.ndarray) -> float:
-    pos, neg = score[y == 1], score[y == 0]
-    if len(pos) == 0 or len(neg) == 0:
-        return float("nan")
-    return float(np.mean(pos[:, None] > neg[None, :]) + 0.5 * np.mean(pos[:, None] == neg[None, :]))
+def _start_frames(data: str):
+    """(episode, rgb, depth, target mask) of every episode's start pose, rendered by the
+    simulator at the runner's camera (the frame the agent's pointer sees first)."""
+    from spnav_jax.data import qa as qa_mod
+    from spnav_jax.data.io import load_episodes
+    from spnav_jax.eval import runner
+    from spnav_jax.geometry import Pose2D
+    from spnav_jax.sim import env as sim_env
+    from spnav_jax.sim.scene import generate_scene
+
+    cam = runner.RunConfig().camera
+    ecfg = sim_env.EnvConfig(camera=cam)
+    masks = qa_mod.target_masks(data)
+    scenes: dict = {}
+    for e in load_episodes(data):
+        if e.scene_seed not in scenes:
+            scenes = {e.scene_seed: generate_scene(e.scene_seed)}
+        pose = Pose2D.create(e.start_x, e.start_z, e.start_theta)
+        _, obs = sim_env.reset(scenes[e.scene_seed].arrays, pose, ecfg)
+        yield e, np.asarray(obs.rgb), np.asarray(obs.depth), np.asarray(masks[e.episode_id], bool)
+
+
+def _calibrate_seg(args) -> int:
+    """The seg-pointer's evidence -> "goal in view" logistic fit on val start frames, with the
+    goal from the rule reasoner (as in an episode); optionally stored in its checkpoint."""
+    import os
+
+    from spnav_jax.eval import calibration as cal
+    from spnav_jax.eval import runner
+    from spnav_jax.eval.pointers import PointerContext
+    from spnav_vlm import pointer_seg as ps
+    from spnav_vlm.reasoners import RuleReasoner
+
+    ptr = ps.SegPointer(args.checkpoint, calibration=None)
+    reasoner = RuleReasoner()
+    cam = runner.RunConfig().camera
+    feats, label, found, raw, kinds = [], [], [], [], []
+    for data, visible in ((args.visible, True), (args.hidden, False)):
+        for e, rgb, depth, mask in _start_frames(data):
+            pose = (e.start_x, e.start_z, e.start_theta)
+            ctx = PointerContext(seg=np.zeros(0), depth=depth, pose=pose, camera=cam, objects=())
+            res, ev = ptr.point_with_evidence(rgb, reasoner(e.instruction), context=ctx)
+            found.append(ev is not None)
+            feats.append(ev if ev is not None else np.zeros(len(ps.EVIDENCE_FEATURES)))
+            label.append(visible and _on_mask(res, mask))
+            raw.append(res.confidence)
+            kinds.append(e.kind)
+    x, y = np.asarray(feats), np.asarray(label, float)
+    ok, raw = np.asarray(found), np.asarray(raw)
+    # Fit on the frames where the pointer points (a failed answer is confidence 0 anyway).
+    w, b = cal.fit_logistic(x[ok], y[ok], ridge=args.ridge)
+    conf = np.where(ok, cal.predict(x, w, b), 0.0)
+    oof = np.zeros(len(y))
+    oof[ok] = cal.out_of_fold(x[ok], y[ok], folds=2, ridge=args.ridge)
+    rows = cal.reliability(oof, y)
+    ece = cal.expected_calibration_error(rows)
+    rows_raw = cal.reliability(raw, y)
+    thr, ba = cal.balanced_threshold(conf, y, np.linspace(0.05, 0.95, 91))
+    thr_oof, ba_oof = cal.balanced_threshold(oof, y, np.linspace(0.05, 0.95, 91))
+    hand_over = conf >= thr
+    out = {
+        "pointer": "seg-pointer",
+        "checkpoint": str(args.checkpoint or ps.default_checkpoint_dir()),
+        "visible": str(args.visible),
+        "hidden": str(args.hidden),
+        "frames": int(len(y)),
+        "pointed": int(ok.sum()),
+        "positives": int(y.sum()),
+        "features": list(ps.EVIDENCE_FEATURES),
+        "weights": [float(v) for v in w],
+        "bias": b,
+        "ridge": args.ridge,
+        "threshold": thr,
+        "balanced_accuracy": ba,
+        "threshold_out_of_fold": thr_oof,
+        "balanced_accuracy_out_of_fold": ba_oof,
+        "hand_over_rate": float(hand_over.mean()),
+        "precision_at_threshold": float(y[hand_over].mean()) if hand_over.any() else None,
+        "auc_calibrated_out_of_fold": cal.auc(oof, y),
+        "auc_uncalibrated": cal.auc(raw, y),
+        "ece_out_of_fold": ece,
+        "ece_uncalibrated": cal.expected_calibration_error(rows_raw),
+        "reliability_out_of_fold": rows,
+        "reliability_uncalibrated": rows_raw,
+    }
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out + ".json").write_text(json.dumps(out, indent=2) + "\n")
+    _reliability_plot(rows, ece, "seg-pointer", args.out + ".png")
+    if args.write_checkpoint:
+        cfg_path = Path(args.checkpoint or ps.default_checkpoint_dir()) / "config.json"
+        doc = json.loads(cfg_path.read_text())
+        doc["confidence"] = {
+            "features": list(ps.EVIDENCE_FEATURES),
+            "weights": out["weights"],
+            "bias": b,
+            "threshold": thr,
+            "fitted_on": {"visible": str(args.visible), "hidden": str(args.hidden)},
+            "command": "python bench/explore_results.py calibrate --pointer seg-pointer "
+            f"--visible {args.visible} --hidden {args.hidden} --out {args.out} "
+            "--write-checkpoint",
+        }
+        tmp = cfg_path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(doc, indent=2))
+        os.replace(tmp, cfg_path)
+    skip = ("reliability_out_of_fold", "reliability_uncalibrated")
+    print(json.dumps({k: v for k, v in out.items() if k not in skip}, indent=2))
+    return 0
 
 
 def _pointer(name: str, scale: float | None, bias: float | None):
@@ -178,10 +243,14 @@ def _pointer(name: str, scale: float | None, bias: float | None):
         return pointers.OraclePointer()
     if name == "parsed-oracle":
         return pointers.ParsedOraclePointer()
-    if name == "seg-pointer":  # its confidence: the goal's pixels over the 60 a sighting needs
+    if name == "seg-pointer":  # its checkpoint's val-fitted calibration, when it has one
         from spnav_vlm.pointer_seg import SegPointer
 
         return SegPointer()
+    if name == "seg-pointer-uncalibrated":  # the mask's share of a sighting's 60 pixels
+        from spnav_vlm.pointer_seg import SegPointer
+
+        return SegPointer(calibration=None)
     from spnav_vlm.navipoint_lite import NaviPointLitePointer
 
     kw = {}
@@ -198,15 +267,19 @@ def cmd_run(args) -> int:
     if args.limit:
         eps = eps[: args.limit]
     spec = agents.agent_spec(args.agent)
-    if args.threshold is not None and hasattr(spec.navigator, "confidence_threshold"):
-        spec = dataclasses.replace(
-            spec,
-            navigator=dataclasses.replace(spec.navigator, confidence_threshold=args.threshold),
-        )
     from spnav_vlm import registry
 
     reasoner = registry.make_reasoner("rule")
     ptr = _pointer(args.pointer, args.scale, args.bias)
+    # the hand-over threshold: given, else the pointer's val-chosen one, else the explorer's
+    threshold = args.threshold
+    if threshold is None:
+        threshold = getattr(ptr, "view_threshold", None)
+    if threshold is not None and hasattr(spec.navigator, "confidence_threshold"):
+        spec = dataclasses.replace(
+            spec,
+            navigator=dataclasses.replace(spec.navigator, confidence_threshold=threshold),
+        )
     cfg = runner.RunConfig(batch_size=args.batch, max_steps=args.max_steps, map_size=args.map_size)
     logger = None
     if args.record:
@@ -268,6 +341,7 @@ def cmd_run(args) -> int:
         for key in ("ne", "pl", "spl", "success", "found")
     }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    summary["confidence_threshold"] = getattr(spec.navigator, "confidence_threshold", None)
     Path(args.out).write_text(json.dumps({"summary": summary, "episodes": per}, indent=2) + "\n")
     print(json.dumps(summary))
     return 0
@@ -303,6 +377,14 @@ def main(argv=None) -> int:
     c.add_argument("--visible", required=True)
     c.add_argument("--hidden", required=True)
     c.add_argument("--out", required=True, help="path stem: writes STEM.png and STEM.json")
+    c.add_argument("--pointer", choices=("navipoint-lite", "seg-pointer"), default="navipoint-lite")
+    c.add_argument("--checkpoint", default=None, help="seg-pointer checkpoint (default: committed)")
+    c.add_argument("--ridge", type=float, default=1e-2, help="seg-pointer fit's ridge")
+    c.add_argument(
+        "--write-checkpoint",
+        action="store_true",
+        help="seg-pointer: store the fit and threshold in the checkpoint's config.json",
+    )
     c.set_defaults(func=cmd_calibrate)
     r = sub.add_parser("run")
     r.add_argument("--data", required=True)

@@ -53,6 +53,8 @@ __all__ = [
     "SegNetConfig",
     "SegNet",
     "SegPointer",
+    "EVIDENCE_FEATURES",
+    "check_calibration",
     "PointerGeometry",
     "default_checkpoint_dir",
     "input_channels",
@@ -488,6 +490,11 @@ class SegPointer:
         checkpoint).
       geometry: the non-learned settings.
       num_threads: torch threads for the network (None leaves torch's setting alone).
+      model: an already loaded network (tests; skips the checkpoint).
+      calibration: the "goal in view" calibration: ``"checkpoint"`` (default) reads the
+        checkpoint's ``confidence`` entry; a dict ``{"weights": [4], "bias": b}`` over
+        :data:`EVIDENCE_FEATURES`; None uses the uncalibrated mask share
+        (:func:`spnav_jax.eval.pointers.view_confidence`).
     """
 
     needs_context = True
@@ -499,6 +506,7 @@ class SegPointer:
         geometry: PointerGeometry | None = None,
         num_threads: int | None = None,
         model: SegNet | None = None,
+        calibration: dict | str | None = "checkpoint",
     ) -> None:
         if num_threads is not None:
             torch.set_num_threads(int(num_threads))
@@ -508,7 +516,17 @@ class SegPointer:
         self.model = model.eval()
         # The checkpoint's geometry settings (chosen on val) unless the caller gives its own.
         self.geometry = geometry or PointerGeometry(**doc.get("geometry", {}))
+        # The "goal in view" calibration fitted on val (None: the uncalibrated mask share).
+        if calibration == "checkpoint":
+            calibration = doc.get("confidence")
+        self.calibration = check_calibration(calibration)
         self._parser = None
+
+    @property
+    def view_threshold(self) -> float | None:
+        """The "goal in view" threshold chosen on val with the calibration (None: none)."""
+        cal = self.calibration
+        return None if cal is None or cal.get("threshold") is None else float(cal["threshold"])
 
     # ------------------------------------------------------------------ perception
     @torch.no_grad()
@@ -563,11 +581,13 @@ class SegPointer:
         ]
 
     def _choose(self, goal: GoalDescription, cands, refs):
+        """``(candidate or None, relation_holds)``: the described instance among ``cands``."""
         if goal.relation is None or not cands:
-            return max(cands, key=lambda c: c[0].pixels) if cands else None
+            pick = max(cands, key=lambda c: c[0].pixels) if cands else None
+            return pick, pick is not None
         if goal.relation in ("closer", "farther"):
             key = lambda c: c[0].floor_distance  # noqa: E731
-            return min(cands, key=key) if goal.relation == "closer" else max(cands, key=key)
+            return (min(cands, key=key) if goal.relation == "closer" else max(cands, key=key)), True
         for cfg in (self.geometry.relation, self.geometry.relaxed):
             ok = [
                 c
@@ -575,8 +595,8 @@ class SegPointer:
                 if any(rel.relation_holds(goal.relation, c[0], r[0], cfg) for r in refs)
             ]
             if ok:
-                return max(ok, key=lambda c: c[0].pixels)
-        return max(cands, key=lambda c: c[0].pixels)
+                return max(ok, key=lambda c: c[0].pixels), True
+        return max(cands, key=lambda c: c[0].pixels), False
 
     def _object_pixel(self, obj: rel.SeenObject, mask: np.ndarray, xyz: np.ndarray):
         dist = _interior(mask)
@@ -588,15 +608,20 @@ class SegPointer:
         return uu[i], vv[i]
 
     def __call__(self, rgb: np.ndarray, goal: GoalDescription, *, context=None) -> PointResult:
+        return self.point_with_evidence(rgb, goal, context=context)[0]
+
+    def point_with_evidence(
+        self, rgb: np.ndarray, goal: GoalDescription, *, context=None
+    ) -> tuple[PointResult, np.ndarray | None]:
+        """The answer and the evidence ``[4]`` its confidence is computed from (None when no
+        point was found); :data:`EVIDENCE_FEATURES` names the entries."""
         if context is None:
             raise ValueError(
                 "SegPointer needs a PointerContext for the frame's depth, camera and pose "
                 "(the runner passes one; bench code builds one from the sensor data)"
             )
         if goal.status != "ok":
-            return PointResult.failed("no_point")
-        from spnav_jax.eval.pointers import view_confidence
-
+            return PointResult.failed("no_point"), None
         goal = self._parse(goal)
         depth = np.asarray(context.depth, np.float32)
         xyz, valid = lift(depth, context.camera, context.pose)
@@ -605,50 +630,122 @@ class SegPointer:
         pose = context.pose
         if goal.kind == "object" or goal.target is not None:
             if goal.target is None:
-                return PointResult.failed("not_found")
+                return PointResult.failed("not_found"), None
             cands = self._objects(cat, depth, xyz, valid, pose, goal.target, 1, logits, memo)
             refs = []
             if goal.reference is not None and goal.relation not in (None, "closer", "farther"):
                 refs = self._objects(
                     cat, depth, xyz, valid, pose, goal.reference, 1000, logits, memo
                 )
-            pick = self._choose(goal, cands, refs)
+            pick, holds = self._choose(goal, cands, refs)
             if pick is None:
                 return self._best_probability(logits, goal.target, rgb.shape[:2])
             obj, mask = pick
             u, v = self._object_pixel(obj, mask, xyz)
-            conf = view_confidence(int(mask.sum()), mask.shape)
-            return PointResult(np.array([[u + 0.5, v + 0.5]], np.float32), confidence=conf)
+            ev = self._evidence(logits, CATEGORY_ID[goal.target], mask, holds, area=False)
+            return self._result(u + 0.5, v + 0.5, mask, ev), ev
         if goal.reference is None:
-            return PointResult.failed("not_found")
+            return PointResult.failed("not_found"), None
         refs = self._objects(cat, depth, xyz, valid, pose, goal.reference, 1000, logits, memo)
         if not refs:
-            return PointResult.failed("not_found")
-        ref = max(refs, key=lambda c: c[0].pixels)[0]
+            return PointResult.failed("not_found"), None
+        ref_obj, ref_mask = max(refs, key=lambda c: c[0].pixels)
         relation = goal.relation if goal.relation in rel.AREA_RELATIONS else "near"
         floor = valid & (cat == 0) & (np.abs(xyz[..., 1]) < FLOOR_MAX_M)
-        area = floor & rel.area_mask(xyz[..., [0, 2]], ref, relation, pose, self.geometry.relation)
+        area = floor & rel.area_mask(
+            xyz[..., [0, 2]], ref_obj, relation, pose, self.geometry.relation
+        )
         if not area.any():
-            return PointResult.failed("not_found")
+            return PointResult.failed("not_found"), None
         dist = _interior(area)
         v, u = np.unravel_index(int(np.argmax(dist)), dist.shape)
-        conf = view_confidence(int(area.sum()), area.shape)
-        return PointResult(np.array([[u + 0.5, v + 0.5]], np.float32), confidence=conf)
+        ev = self._evidence(logits, CATEGORY_ID[goal.reference], ref_mask, True, area=True)
+        ev[1] = _log_share(int(area.sum()), area.shape)
+        return self._result(u + 0.5, v + 0.5, area, ev), ev
 
-    def _best_probability(self, logits: np.ndarray, object_type: str, shape) -> PointResult:
+    def _evidence(self, logits, cid: int, mask: np.ndarray, holds: bool, area: bool):
+        """``[4]`` float64: logit of the class's mean probability over ``mask``, log of the
+        mask's size over a sighting's 60 pixels (at 256 x 256), relation held, is an area."""
+        prob = _softmax_class(logits, cid)
+        h, w = mask.shape
+        vv, uu = np.nonzero(mask)
+        rows = ((vv + 0.5) * prob.shape[0] / h).astype(int)
+        cols = ((uu + 0.5) * prob.shape[1] / w).astype(int)
+        mean_p = float(np.clip(prob[rows, cols].mean(), 1e-4, 1 - 1e-4))
+        return np.array(
+            [
+                math.log(mean_p / (1 - mean_p)),
+                _log_share(len(vv), mask.shape),
+                float(holds),
+                float(area),
+            ]
+        )
+
+    def _result(self, u: float, v: float, mask: np.ndarray, ev: np.ndarray) -> PointResult:
+        cal = self.calibration
+        if cal is None:  # the uncalibrated score: the mask's share of a sighting's pixels
+            from spnav_jax.eval.pointers import view_confidence
+
+            conf = view_confidence(int(mask.sum()), mask.shape)
+        else:
+            z = float(np.dot(cal["weights"], ev) + cal["bias"])
+            conf = 1.0 / (1.0 + math.exp(-z))
+        return PointResult(np.array([[u, v]], np.float32), confidence=conf)
+
+    def _best_probability(self, logits: np.ndarray, object_type: str, shape):
         """No instance of the type survived: the pixel where the type is most probable, when
         that probability reaches 0.2 (else not found)."""
         cid = CATEGORY_ID.get(object_type)
         if cid is None:
-            return PointResult.failed("not_found")
-        top = logits.max(0)
-        p = np.exp(logits[cid] - top) / np.exp(logits - top).sum(0)
+            return PointResult.failed("not_found"), None
+        p = _softmax_class(logits, cid)
         v, u = np.unravel_index(int(np.argmax(p)), p.shape)
         if p[v, u] < 0.2:
-            return PointResult.failed("not_found")
+            return PointResult.failed("not_found"), None
         fy, fx = shape[0] / p.shape[0], shape[1] / p.shape[1]
         pt = np.array([[(u + 0.5) * fx, (v + 0.5) * fy]], np.float32)
-        return PointResult(pt, confidence=float(p[v, u]) * 0.5)
+        pv = float(np.clip(p[v, u], 1e-4, 1 - 1e-4))
+        ev = np.array([math.log(pv / (1 - pv)), _log_share(1, (256, 256)), 0.0, 0.0])
+        cal = self.calibration
+        if cal is None:
+            return PointResult(pt, confidence=float(p[v, u]) * 0.5), ev
+        z = float(np.dot(cal["weights"], ev) + cal["bias"])
+        return PointResult(pt, confidence=1.0 / (1.0 + math.exp(-z))), ev
+
+
+EVIDENCE_FEATURES = (
+    "logit_mean_class_probability",
+    "log_pixels_over_sighting",
+    "relation_holds",
+    "is_area",
+)
+
+
+def _softmax_class(logits: np.ndarray, cid: int) -> np.ndarray:
+    """``[s, s]`` softmax probability of class ``cid`` from logits ``[K, s, s]``."""
+    top = logits.max(0)
+    return np.exp(logits[cid] - top) / np.exp(logits - top).sum(0)
+
+
+def _log_share(n_pixels: int, shape: tuple[int, int]) -> float:
+    """``log(n / (60 * H * W / 256**2))``: a mask's size against a sighting's, in log units."""
+    full = max(1.0, rel.RelationConfig().min_pixels * shape[0] * shape[1] / 65536.0)
+    return math.log(max(1, int(n_pixels)) / full)
+
+
+def check_calibration(cal: dict | None) -> dict | None:
+    """Validate a ``{"weights": [4], "bias": float, ...}`` calibration (None passes)."""
+    if cal is None:
+        return None
+    w = np.asarray(cal.get("weights", []), np.float64)
+    if w.shape != (len(EVIDENCE_FEATURES),) or not np.isfinite(w).all():
+        raise ValueError(
+            f"seg-pointer calibration needs {len(EVIDENCE_FEATURES)} finite weights, got "
+            f"{cal.get('weights')!r}"
+        )
+    if not math.isfinite(float(cal.get("bias", float("nan")))):
+        raise ValueError(f"seg-pointer calibration needs a finite bias, got {cal.get('bias')!r}")
+    return {**cal, "weights": w, "bias": float(cal["bias"])}
 
 
 def save_checkpoint(model: SegNet, out_dir: str | Path, extra: dict | None = None) -> Path:

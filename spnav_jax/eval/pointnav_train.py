@@ -134,6 +134,7 @@ class TrainConfig:
     val_max_steps: int = 150
     house_style: str = "boxes"
     network: PointNavConfig = PointNavConfig()
+    init: str | None = None  # fine-tune from this checkpoint directory instead of random init
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
@@ -589,7 +590,7 @@ def _load_state(work: Path, cfg: TrainConfig, params, opt_state, buf):
     meta = json.loads((work / "state.json").read_text())
     # ``iters`` may grow between runs (extending one); everything else must match.
     # Runs from before house_style existed used the then-default "boxes" houses.
-    old = {"house_style": "boxes", **meta["config"], "iters": cfg.iters}
+    old = {"house_style": "boxes", "init": None, **meta["config"], "iters": cfg.iters}
     same = old == json.loads(json.dumps(cfg.to_dict()))
     if not same:
         raise ValueError(f"{work} holds a run with another configuration; use another --work")
@@ -697,6 +698,17 @@ def write_readme(out: Path, summary: dict) -> None:
         f"{100 * best['val_sr']:.1f} %, SPL {100 * best.get('val_spl', 0):.1f} %, NE "
         f"{best.get('val_ne', float('nan')):.2f} m.",
     ]
+    if best.get("init"):
+        ini = best["init"]
+        lines.insert(
+            lines.index("## Metrics") - 1,
+            f"\nFine-tuned from `{ini['path']}` (params {ini['params_sha256'][:12]}), not "
+            "from a random initialisation.",
+        )
+        lines.append(
+            f"- The initial checkpoint on the same val episodes, before fine-tuning: SR "
+            f"{100 * ini['sr']:.1f} %, SPL {100 * ini['spl']:.1f} %, NE {ini['ne']:.2f} m."
+        )
     if hist:
         last = hist[-1]
         lines.append(
@@ -739,6 +751,16 @@ def train(cfg: TrainConfig, out: Path, work: Path, command: str = "") -> dict:
     opt = _optimizer(cfg)
     key = jax.random.key(cfg.seed)
     params = init_params(net, jax.random.fold_in(key, 0))
+    init_digest = None
+    if cfg.init is not None:
+        from spnav_jax.eval.pointnav import load_checkpoint
+
+        params, init_net, init_digest = load_checkpoint(cfg.init)
+        if init_net != net:
+            raise ValueError(
+                f"--init {cfg.init}: its network {init_net} differs from the configured {net}"
+            )
+        log.info("initialised from %s (params %s)", cfg.init, init_digest[:12])
     opt_state = opt.init(params)
     buf = _Buffer(cfg.buffer_episodes, cfg.horizon, net.input_size)
     env_cfg = cfg.env_config(cfg.horizon)
@@ -751,6 +773,10 @@ def train(cfg: TrainConfig, out: Path, work: Path, command: str = "") -> dict:
     if "expert" not in best:
         best["expert"] = evaluate(params, cfg, vals, expert=True)
         log.info("A* expert on val: %s", best["expert"])
+    if init_digest is not None and "init" not in best:
+        best["init"] = {"path": cfg.init, "params_sha256": init_digest}
+        best["init"].update(evaluate(params, cfg, vals))
+        log.info("the initial checkpoint on val: %s", best["init"])
     env_steps = history[-1]["env_steps"] if history else 0
     t0 = time.time()
     for it in range(start_it, cfg.iters):
@@ -928,6 +954,11 @@ def _parser() -> argparse.ArgumentParser:
     ):
         p.add_argument(f"--{name.replace('_', '-')}", type=int, default=getattr(d, name))
     p.add_argument("--lr", type=float, default=d.lr)
+    p.add_argument(
+        "--init",
+        default=None,
+        help="fine-tune from this PointNav checkpoint directory (its network must match)",
+    )
     p.add_argument("--hidden", type=int, default=d.network.hidden)
     p.add_argument(
         "--house-style",
@@ -978,6 +1009,7 @@ def main(argv: list[str] | None = None) -> int:
         lr=args.lr,
         house_style=args.house_style,
         network=PointNavConfig(hidden=args.hidden),
+        init=args.init,
     )
     out = Path(args.out)
     work = (

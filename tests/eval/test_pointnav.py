@@ -1,6 +1,7 @@
 """The PointNav navigator (protocol, pytree / hashing, checkpoint I/O, batching) and the pieces
 of its trainer that define what it learns (the JAX expert, the value field, the schedule)."""
 
+import dataclasses
 import math
 import os
 from pathlib import Path
@@ -319,3 +320,32 @@ def test_evaluate_episodes_scores_with_the_metrics(scene_ep):
     assert agg["SpAN"].sr == 1.0 and agg["SpON"].sr == 0.0  # 0.5 and 0.9 m in, 2 m out
     assert agg["SpON"].ne == pytest.approx(2.0, abs=1e-5)
     assert agg["SpAN"].pl == 0.0 and agg["SpAN"].spl == 1.0  # rotations only: P = 0 <= L
+
+
+def test_training_fine_tunes_from_a_checkpoint_and_records_it(tmp_path, ckpt):
+    d, params = ckpt
+    cfg = T.TrainConfig(
+        iters=1,
+        batch=2,
+        scenes_per_iter=1,
+        horizon=3,
+        image_size=32,
+        bc_iters=0,
+        updates=1,
+        minibatch=1,
+        val_every=1,
+        val_scenes=1,
+        val_per_scene=1,
+        val_max_steps=3,
+        buffer_episodes=4,
+        network=SMALL,
+        init=str(d),
+    )
+    summary = T.train(cfg, tmp_path / "out", tmp_path / "work")
+    ini = summary["best"]["init"]
+    assert ini["params_sha256"] == pn.params_digest(params) and 0.0 <= ini["sr"] <= 1.0
+    assert summary["config"]["init"] == str(d)
+    assert "Fine-tuned from" in (tmp_path / "out" / "README.md").read_text()
+    other = pn.PointNavConfig(input_size=32, channels=(8, 8), patches=(4, 2), embed=32, hidden=8)
+    with pytest.raises(ValueError, match="differs"):
+        T.train(dataclasses.replace(cfg, network=other), tmp_path / "o2", tmp_path / "w2")
