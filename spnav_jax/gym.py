@@ -173,28 +173,7 @@ def sample_episode(
             if acts is None:
                 continue
             instr = goal_instruction(goal, rng)
-            return ep.Episode(
-                episode_id=episode_id,
-                split=split,
-                scene_seed=int(scene.seed),
-                start_x=pose[0],
-                start_z=pose[1],
-                start_theta=pose[2],
-                instruction=instr.text,
-                kind=goal.kind,
-                target_type=goal.target_type,
-                relation=goal.relation,
-                reference_type=goal.reference_type,
-                target_instance=goal.target_instance,
-                reference_instance=goal.reference_instance,
-                goal_text=instr.goal_text,
-                goal_x=float(goal.goal_xz[0]),
-                goal_z=float(goal.goal_xz[1]),
-                geodesic_distance=float(geo),
-                has_distractor=bool(goal.has_distractor),
-                expert_actions=tuple(acts),
-                template_id=instr.template_id,
-            )
+            return ep.Episode.from_goal(episode_id, split, scene.seed, pose, goal, instr, geo, acts)
     return None
 
 

@@ -120,6 +120,46 @@ class Episode:
             raise ValueError(f"Episode.kind must be 'object' or 'area', got {self.kind!r}")
         object.__setattr__(self, "expert_actions", tuple(int(a) for a in self.expert_actions))
 
+    @classmethod
+    def from_goal(
+        cls,
+        episode_id: str,
+        split: str,
+        scene_seed: int,
+        pose: tuple[float, float, float],
+        goal: GoalCandidate,
+        instruction,
+        geodesic_m: float,
+        actions,
+        image: str = "",
+    ) -> Episode:
+        """An episode from a start ``pose`` (x, z, theta), a :class:`GoalCandidate`, its
+        instruction (``.text``, ``.goal_text``, ``.template_id``), the geodesic distance and
+        the expert's actions."""
+        return cls(
+            episode_id=episode_id,
+            split=split,
+            scene_seed=int(scene_seed),
+            start_x=float(pose[0]),
+            start_z=float(pose[1]),
+            start_theta=float(pose[2]),
+            instruction=instruction.text,
+            kind=goal.kind,
+            target_type=goal.target_type,
+            relation=goal.relation,
+            reference_type=goal.reference_type,
+            target_instance=goal.target_instance,
+            reference_instance=goal.reference_instance,
+            goal_text=instruction.goal_text,
+            goal_x=float(goal.goal_xz[0]),
+            goal_z=float(goal.goal_xz[1]),
+            geodesic_distance=float(geodesic_m),
+            has_distractor=bool(goal.has_distractor),
+            expert_actions=tuple(actions),
+            template_id=instruction.template_id,
+            image=image,
+        )
+
     def start_pose(self) -> Pose2D:
         return Pose2D.create(self.start_x, self.start_z, self.start_theta)
 

@@ -670,28 +670,16 @@ def shard_records(sc: ShardContext, tally: ShardTally) -> ShardRecords:
     used: set[int] = set()
     for kind in KINDS:
         for k, d in enumerate(tally.kept[kind][: quota[kind]]):
-            g, instr = d.goal, d.instruction
-            e = Episode(
-                episode_id=f"{cfg.split}-{seed:07d}-{kind}-{k:04d}",
-                split=cfg.split,
-                scene_seed=seed,
-                start_x=d.pose[0],
-                start_z=d.pose[1],
-                start_theta=d.pose[2],
-                instruction=instr.text,
-                kind=kind,
-                target_type=g.target_type,
-                relation=g.relation,
-                reference_type=g.reference_type,
-                target_instance=g.target_instance,
-                reference_instance=g.reference_instance,
-                goal_text=instr.goal_text,
-                goal_x=float(g.goal_xz[0]),
-                goal_z=float(g.goal_xz[1]),
-                geodesic_distance=float(d.geodesic_m),
-                has_distractor=bool(g.has_distractor),
-                expert_actions=tuple(d.actions),
-                template_id=instr.template_id,
+            g = d.goal
+            e = Episode.from_goal(
+                f"{cfg.split}-{seed:07d}-{kind}-{k:04d}",
+                cfg.split,
+                seed,
+                d.pose,
+                d.goal,
+                d.instruction,
+                d.geodesic_m,
+                d.actions,
                 image=image_name(seed, d.view_id),
             )
             episodes.append(e)
