@@ -272,13 +272,11 @@ def cmd_run(args) -> int:
     reasoner = registry.make_reasoner("rule")
     ptr = _pointer(args.pointer, args.scale, args.bias)
     # the hand-over threshold: given, else the pointer's val-chosen one, else the explorer's
-    threshold = args.threshold
-    if threshold is None:
-        threshold = getattr(ptr, "view_threshold", None)
-    if threshold is not None and hasattr(spec.navigator, "confidence_threshold"):
+    spec = agents.with_pointer_threshold(spec, ptr)
+    if args.threshold is not None and hasattr(spec.navigator, "confidence_threshold"):
         spec = dataclasses.replace(
             spec,
-            navigator=dataclasses.replace(spec.navigator, confidence_threshold=threshold),
+            navigator=dataclasses.replace(spec.navigator, confidence_threshold=args.threshold),
         )
     cfg = runner.RunConfig(batch_size=args.batch, max_steps=args.max_steps, map_size=args.map_size)
     logger = None

@@ -248,8 +248,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
         episodes = episodes[: args.episodes]
     _probe_writable(out)
     pointer = make_pointer(args.pointer)
+    from spnav_jax.eval import agents, reports
+
+    spec = agents.with_pointer_threshold(spec, pointer)  # the pointer's val-chosen hand-over
     reasoner = make_reasoner(args.reasoner) if spec.use_reasoner else None
-    from spnav_jax.eval import reports
 
     logger = _logger(args.rerun, config) if args.rerun else None
     t0 = time.perf_counter()
@@ -280,6 +282,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         "seed": args.seed,
         "track": config.track,
         "fusion": config.fusion,
+        "confidence_threshold": getattr(spec.navigator, "confidence_threshold", None),
         "map_iou_mean": _mean_iou(res),
         "success": args.success,
         "wall_s": round(wall, 2),

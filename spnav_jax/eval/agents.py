@@ -19,7 +19,7 @@ from spnav_jax.core.protocols import Navigator
 from spnav_jax.eval.explore import Explore
 from spnav_jax.eval.navigators import DirectAndAvoid, MapToAction, RandomWalk
 
-__all__ = ["AgentSpec", "AGENTS", "LAZY_AGENTS", "agent_spec"]
+__all__ = ["AgentSpec", "AGENTS", "LAZY_AGENTS", "agent_spec", "with_pointer_threshold"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,3 +82,15 @@ def agent_spec(name: str) -> AgentSpec:
     except KeyError:
         choices = ", ".join([*AGENTS, *LAZY_AGENTS])
         raise ValueError(f"unknown agent {name!r}; choose from: {choices}") from None
+
+
+def with_pointer_threshold(spec: AgentSpec, pointer) -> AgentSpec:
+    """``spec`` with its navigator's ``confidence_threshold`` (the exploration hand-over) set to
+    the pointer's val-chosen ``view_threshold`` when both exist; otherwise ``spec`` itself."""
+    threshold = getattr(pointer, "view_threshold", None)
+    nav = spec.navigator
+    if threshold is None or not hasattr(nav, "confidence_threshold"):
+        return spec
+    return dataclasses.replace(
+        spec, navigator=dataclasses.replace(nav, confidence_threshold=float(threshold))
+    )

@@ -247,3 +247,21 @@ def test_runner_explore_finds_hidden_goals_that_point_once_cannot(hidden_episode
         eps, agents.agent_spec("explore"), gt, ptr, dataclasses.replace(cfg, batch_size=2)
     )
     assert [r.actions for r in ex] == [r.actions for r in ex2]
+
+
+def test_a_pointers_val_threshold_becomes_the_explorers_hand_over():
+    from spnav_jax.eval import agents
+
+    class Calibrated:
+        view_threshold = 0.42
+
+    class Plain:
+        pass
+
+    spec = agents.agent_spec("explore")
+    got = agents.with_pointer_threshold(spec, Calibrated())
+    assert got.navigator.confidence_threshold == 0.42
+    assert got.navigator.value_weight_m == spec.navigator.value_weight_m
+    assert agents.with_pointer_threshold(spec, Plain()) is spec
+    spnav = agents.agent_spec("spnav")  # no hand-over to set
+    assert agents.with_pointer_threshold(spnav, Calibrated()) is spnav
