@@ -688,9 +688,13 @@ class SegPointer:
 
             conf = view_confidence(int(mask.sum()), mask.shape)
         else:
-            z = float(np.dot(cal["weights"], ev) + cal["bias"])
-            conf = 1.0 / (1.0 + math.exp(-z))
+            conf = self._calibrated(ev)
         return PointResult(np.array([[u, v]], np.float32), confidence=conf)
+
+    def _calibrated(self, ev: np.ndarray) -> float:
+        """The calibration's ``sigmoid(weights . evidence + bias)``."""
+        z = float(np.dot(self.calibration["weights"], ev) + self.calibration["bias"])
+        return 1.0 / (1.0 + math.exp(-z))
 
     def _best_probability(self, logits: np.ndarray, object_type: str, shape):
         """No instance of the type survived: the pixel where the type is most probable, when
@@ -706,11 +710,9 @@ class SegPointer:
         pt = np.array([[(u + 0.5) * fx, (v + 0.5) * fy]], np.float32)
         pv = float(np.clip(p[v, u], 1e-4, 1 - 1e-4))
         ev = np.array([math.log(pv / (1 - pv)), _log_share(1, (256, 256)), 0.0, 0.0])
-        cal = self.calibration
-        if cal is None:
+        if self.calibration is None:
             return PointResult(pt, confidence=float(p[v, u]) * 0.5), ev
-        z = float(np.dot(cal["weights"], ev) + cal["bias"])
-        return PointResult(pt, confidence=1.0 / (1.0 + math.exp(-z))), ev
+        return PointResult(pt, confidence=self._calibrated(ev)), ev
 
 
 EVIDENCE_FEATURES = (

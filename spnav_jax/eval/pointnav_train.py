@@ -714,7 +714,7 @@ def write_readme(out: Path, summary: dict) -> None:
         lines.append(
             f"- Last validation: iteration {last['iteration']}, {last['env_steps']:,} steps, "
             f"SR {100 * last['val_sr']:.1f} %, SPL {100 * last['val_spl']:.1f} %, after "
-            f"{last['wall_s'] / 60:.0f} min of wall time (2-core CPU shared with ~8 other jobs)."
+            f"{last['wall_s'] / 60:.0f} min of wall time (the 2-core CPU, shared with other jobs)."
         )
     for style, v in summary.get("style_eval", {}).items():
         lines.append(
