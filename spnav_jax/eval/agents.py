@@ -60,6 +60,10 @@ AGENTS: dict[str, AgentSpec] = {
         "SpNav + Exploration (frontier only)", navigator=Explore(value_weight_m=0.0)
     ),
     "spnav-repoint": AgentSpec("SpNav (pointing again)", navigator=MapToAction(repoint_every=5)),
+    "spnav-repoint-max": AgentSpec(
+        "SpNav (pointing again, most confident)",
+        navigator=MapToAction(repoint_every=5, repoint_fusion="max"),
+    ),
 }
 
 

@@ -63,8 +63,10 @@ class MapToActionState(NamedTuple):
       plan: the planner's state (collision layer, previous field, stall counters).
       goal: the goal point.
       info: the last step's :class:`~spnav_jax.planner.PlanInfo` (for logging the waypoint).
-      belief: ``[3]`` float32 (sum of confidences, confidence-weighted sums of x and z) of the
-        goal estimates seen so far when re-pointing (``repoint_every > 0``); None otherwise.
+      belief: ``[3]`` float32 when re-pointing (``repoint_every > 0``), None otherwise:
+        ``repoint_fusion="mean"``: the sum of the confidences and the confidence-weighted sums
+        of x and z of the goal estimates so far; ``"max"``: the best confidence so far and its
+        estimate's x and z.
     """
 
     plan: planner_lib.PlannerState
@@ -82,17 +84,23 @@ class MapToAction:
         map (the planner's defaults on that map).
       repoint_every: 0 points once, on the first frame (the paper's). k > 0: the runner points
         again every k steps and :meth:`observe_goal` fuses the valid estimates into one goal
-        belief, their confidence-weighted mean (issue 15's "pointing again").
+        belief (issue 15's "pointing again").
+      repoint_fusion: how: ``"mean"``, the confidence-weighted mean of the valid estimates;
+        ``"max"``, the most confident valid estimate so far (ties keep the earlier one), which
+        does not average two different objects into a point between them.
     """
 
     planner: planner_lib.PlannerConfig | None = None
     name: str = "map-to-action"
     repoint_every: int = 0
+    repoint_fusion: str = "mean"
 
     def __post_init__(self) -> None:
         v = self.repoint_every
         if isinstance(v, bool) or int(v) != v or v < 0:
             raise ValueError(f"repoint_every must be a non-negative integer, got {v!r}")
+        if self.repoint_fusion not in ("mean", "max"):
+            raise ValueError(f"repoint_fusion must be 'mean' or 'max', got {self.repoint_fusion!r}")
 
     def bind_map(self, map_config: mapping.MapConfig) -> MapToAction:
         """This navigator on ``map_config`` (ValueError if its planner names another map)."""
@@ -123,12 +131,24 @@ class MapToAction:
         obs: NavObs,
     ) -> MapToActionState:
         """Fuse a new goal estimate (the runner's re-pointing hook): the goal becomes the
-        confidence-weighted mean of the valid estimates so far (the first frame's included);
-        with none valid yet it stays as it was."""
+        confidence-weighted mean (``repoint_fusion="mean"``) or the most confident
+        (``"max"``) of the valid estimates so far, the first frame's included; with none valid
+        yet it stays as it was."""
         del reference_confidence, obs
         if state.belief is None:
             raise ValueError("observe_goal needs MapToAction(repoint_every > 0)")
         w = jnp.where(goal.valid, jnp.asarray(confidence, jnp.float32), 0.0)
+        if self.repoint_fusion == "max":
+            better = w > state.belief[0]
+            belief = jnp.where(better, jnp.stack([w, goal.x, goal.z]), state.belief)
+            has = belief[0] > 0
+            fused = NavGoal(
+                jnp.where(has, belief[1], state.goal.x),
+                jnp.where(has, belief[2], state.goal.z),
+                state.goal.valid | has,
+                jnp.where(has & ~state.goal.valid, goal.status, state.goal.status),
+            )
+            return state._replace(goal=fused, belief=belief)
         belief = state.belief + w * jnp.stack([jnp.float32(1.0), goal.x, goal.z])
         has = belief[0] > 0
         safe = jnp.where(has, belief[0], 1.0)

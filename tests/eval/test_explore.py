@@ -190,6 +190,19 @@ def test_map_to_action_repoint_fuses_valid_estimates():
     assert MapToAction().bind_map(MC).init(_goal(0, 0), None).belief is None
     with pytest.raises(ValueError, match="repoint_every"):
         MapToAction(repoint_every=-1)
+    # "max": the most confident valid estimate, the earlier one on a tie, jittable
+    nav = MapToAction(repoint_every=3, repoint_fusion="max").bind_map(MC)
+    obs = jax.jit(nav.observe_goal)
+    s = nav.init(_goal(0.0, 0.0, valid=False), None)
+    s = obs(s, _goal(100.0, 100.0, valid=False), 1.0, 0.0, _obs(maps))
+    assert not bool(s.goal.valid)  # nothing valid yet: unchanged
+    s = obs(s, _goal(1.0, 1.0), 0.5, 0.0, _obs(maps))
+    s = obs(s, _goal(4.0, 2.0), 0.9, 0.0, _obs(maps))
+    s = obs(s, _goal(7.0, 7.0), 0.9, 0.0, _obs(maps))
+    s = obs(s, _goal(9.0, 9.0), 0.2, 0.0, _obs(maps))
+    assert bool(s.goal.valid) and (float(s.goal.x), float(s.goal.z)) == (4.0, 2.0)
+    with pytest.raises(ValueError, match="repoint_fusion"):
+        MapToAction(repoint_every=1, repoint_fusion="median")
     with pytest.raises(ValueError, match="downsample"):
         Explore(downsample=0)
 
