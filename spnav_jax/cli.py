@@ -628,7 +628,8 @@ def build_parser() -> argparse.ArgumentParser:
         default="spnav",
         help="spnav, map-to-action, direct-and-avoid, random, no-reasoning; for goals out of "
         "view: explore (frontiers + value map, then Map-to-Action), frontier (nearest frontier "
-        "only), spnav-repoint (points again every 5 steps, fusing the estimates)",
+        "only), spnav-repoint (points again every 5 steps, the confidence-weighted mean of the "
+        "estimates), spnav-repoint-max (the same, keeping the most confident estimate), pointnav",
     )
     ev.add_argument(
         "--pointer",
