@@ -718,7 +718,8 @@ def write_readme(out: Path, summary: dict) -> None:
         )
     for style, v in summary.get("style_eval", {}).items():
         lines.append(
-            f"- The same val point-goal recipe in `style={style!r}` houses (not trained on): "
+            f"- The same val point-goal recipe in `style={style!r}` houses (not in this run's "
+            "training data): "
             f"SR {100 * v['sr']:.1f} %, SPL {100 * v['spl']:.1f} %, NE {v['ne']:.2f} m."
         )
     ev = summary.get("dataset_eval")
@@ -740,6 +741,8 @@ def write_readme(out: Path, summary: dict) -> None:
                 f"| {k} | {a['n']} | {100 * a['sr']:.1f} | {100 * a['spl']:.1f} | {a['ne']:.2f} |"
             )
     lines += ["", "Curve: `val_curve.png` (val SR and SPL against training environment steps)."]
+    if summary.get("notes"):
+        lines += ["", "## Notes", "", *(f"- {n}" for n in summary["notes"])]
     _atomic_bytes(out / "README.md", ("\n".join(lines) + "\n").encode())
 
 
