@@ -254,6 +254,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     reasoner = make_reasoner(args.reasoner) if spec.use_reasoner else None
 
     logger = _logger(args.rerun, config) if args.rerun else None
+    prov = _run_meta(args, run=config)  # the code as the run starts, not as it ends
     t0 = time.perf_counter()
     res = _run(
         episodes,
@@ -287,7 +288,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         "success": args.success,
         "wall_s": round(wall, 2),
         "rerun": str(args.rerun) if args.rerun else None,
-        "provenance": _run_meta(args, run=config),
+        "provenance": prov,
     }
     agg = _write_outputs(out, {name: res}, meta, args.success)
     from spnav_jax.eval import metrics
@@ -425,6 +426,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     pointers = {}
     config = _run_config(args, batch=min(args.batch, len(episodes)))
     logger = _logger(args.rerun, config) if args.rerun else None
+    prov = _run_meta(args, run=config)  # the code as the runs start, not as they end
     runs = _demo_runs(args.pointer, agents)
     results, timing = {}, {}
     for row, agent, pointer, track, n_log in runs:
@@ -458,7 +460,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         "wall_s": round(wall, 1),
         "run_s": {k: round(v, 1) for k, v in timing.items()},
         "rerun": str(args.rerun) if args.rerun else None,
-        "provenance": _run_meta(args, run=config),
+        "provenance": prov,
     }
     agg = _write_outputs(out, results, meta, args.success)
     defs = metrics.definitions(args.success)

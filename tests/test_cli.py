@@ -202,3 +202,24 @@ def test_dataset_generate_refuses_a_different_request_in_one_line(capsys, tmp_pa
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("spnav dataset generate: error: ")
     assert "different dataset" in err[0] and "seed" in err[0]
+
+
+def test_provenance_is_taken_before_the_run(monkeypatch, tmp_path, tiny_data):
+    """A commit made while a long run is going must not be recorded as the run's code."""
+    state = {"running": False}
+    real_run, real_meta = cli._run, cli._run_meta
+
+    def run(*a, **kw):
+        state["running"] = True
+        return real_run(*a, **kw)
+
+    def meta(*a, **kw):
+        return {**real_meta(*a, **kw), "taken_while_running": state["running"]}
+
+    monkeypatch.setattr(cli, "_run", run)
+    monkeypatch.setattr(cli, "_run_meta", meta)
+    out = tmp_path / "p"
+    argv = ["eval", "--data", str(tiny_data), "--agent", "random", "--pointer", "oracle"]
+    assert cli.main(argv + ["--batch", "2", "--max-steps", "5", "--out", str(out)]) == 0
+    prov = json.loads((out / "results.json").read_text())["meta"]["provenance"]
+    assert prov["taken_while_running"] is False
