@@ -34,6 +34,7 @@ import skfmm  # noqa: E402
 from scipy import ndimage  # noqa: E402
 
 from spnav_jax import mapping  # noqa: E402
+from spnav_jax.core import actions  # noqa: E402
 from spnav_jax.data import generate as G  # noqa: E402
 from spnav_jax.data.io import load_episodes  # noqa: E402
 from spnav_jax.eval import agents, metrics, pointers  # noqa: E402
@@ -125,7 +126,7 @@ class SkfmmPlanner:
     def step(self, m: NumpyMap, pose, goal_xz) -> int:
         pc, mc = self.pc, self.pc.map
         x, z, th = pose
-        if self.prev_pose is not None and self.prev_action == agents.MOVE_AHEAD:
+        if self.prev_pose is not None and self.prev_action == actions.MOVE_AHEAD:
             if math.hypot(x - self.prev_pose[0], z - self.prev_pose[1]) <= pc.moved_epsilon_m:
                 self._mark(pose)
         blocked = ndimage.binary_dilation(m.log_odds > mc.occupied_threshold, self.disk)
@@ -146,8 +147,8 @@ class SkfmmPlanner:
         else:
             sources[gr, gc] = True
         if not sources.any():
-            self.prev_pose, self.prev_action = pose, agents.DONE
-            return agents.DONE
+            self.prev_pose, self.prev_action = pose, actions.DONE
+            return actions.DONE
         phi = np.where(sources, 0.0, 1.0)
         field = skfmm.distance(np.ma.MaskedArray(phi, ~trav), dx=mc.resolution, order=1)
         field = np.ma.filled(field.astype(np.float64), np.inf)
@@ -165,17 +166,17 @@ class SkfmmPlanner:
         rel = (math.atan2(aim[1] - z, aim[0] - x) - th + math.pi) % (2 * math.pi) - math.pi
         tol, turn = math.radians(pc.forward_tolerance_deg), math.radians(pc.turn_deg)
         act = (
-            agents.MOVE_AHEAD
+            actions.MOVE_AHEAD
             if abs(rel) < tol
-            else (agents.ROTATE_LEFT if rel > 0 else agents.ROTATE_RIGHT)
+            else (actions.ROTATE_LEFT if rel > 0 else actions.ROTATE_RIGHT)
         )
-        reversal = {self.prev_action, act} == {agents.ROTATE_LEFT, agents.ROTATE_RIGHT}
+        reversal = {self.prev_action, act} == {actions.ROTATE_LEFT, actions.ROTATE_RIGHT}
         if reversal and abs(rel) < turn:
-            act = agents.MOVE_AHEAD
+            act = actions.MOVE_AHEAD
         if math.hypot(gx - x, gz - z) <= pc.stop_radius_m or not math.isfinite(here):
-            act = agents.DONE
+            act = actions.DONE
         elif snapped and not descends:
-            act = agents.DONE  # a snapped goal's nearest reachable cells are reached
+            act = actions.DONE  # a snapped goal's nearest reachable cells are reached
         self.prev_pose, self.prev_action, self.steps = pose, act, self.steps + 1
         return act
 
@@ -222,7 +223,7 @@ def run_reference(episodes, config: RunConfig, replay=None) -> list[metrics.Epis
             goal = None
         todo = None if replay is None else list(replay[k])
         for _ in range(config.max_steps):
-            act = agents.DONE if goal is None else plan.step(m, pose, goal)
+            act = actions.DONE if goal is None else plan.step(m, pose, goal)
             if todo is not None:
                 if not todo:
                     break
@@ -230,7 +231,7 @@ def run_reference(episodes, config: RunConfig, replay=None) -> list[metrics.Epis
             state, obs = env_lib.step(scene.arrays, state, jnp.int32(act), ecfg)
             p = state.pose
             positions.append((float(p.x), float(p.z)))
-            if act == agents.DONE:
+            if act == actions.DONE:
                 called = True
                 break
             pose = (float(p.x) - cx, float(p.z) - cz, float(p.theta))
