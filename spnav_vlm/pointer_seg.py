@@ -666,12 +666,18 @@ class SegPointer:
     def _evidence(self, logits, cid: int, mask: np.ndarray, holds: bool, area: bool):
         """``[4]`` float64: logit of the class's mean probability over ``mask``, log of the
         mask's size over a sighting's 60 pixels (at 256 x 256), relation held, is an area."""
-        prob = _softmax_class(logits, cid)
         h, w = mask.shape
+        s_h, s_w = logits.shape[1:]
         vv, uu = np.nonzero(mask)
-        rows = ((vv + 0.5) * prob.shape[0] / h).astype(int)
-        cols = ((uu + 0.5) * prob.shape[1] / w).astype(int)
-        mean_p = float(np.clip(prob[rows, cols].mean(), 1e-4, 1 - 1e-4))
+        rows = ((vv + 0.5) * s_h / h).astype(int)
+        cols = ((uu + 0.5) * s_w / w).astype(int)
+        # The softmax on the mask's network cells only (each weighted by its frame pixels),
+        # not on the whole [K, s, s] map: this runs on every pointing.
+        cells, count = np.unique(rows * s_w + cols, return_counts=True)
+        sub = logits.reshape(logits.shape[0], -1)[:, cells]
+        top = sub.max(0)
+        prob = np.exp(sub[cid] - top) / np.exp(sub - top).sum(0)
+        mean_p = float(np.clip(np.dot(prob, count) / len(vv), 1e-4, 1 - 1e-4))
         return np.array(
             [
                 math.log(mean_p / (1 - mean_p)),
