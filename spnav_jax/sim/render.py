@@ -588,10 +588,27 @@ def _render(
     return Observation(rgb, untile(depth), untile(instance))
 
 
+def _stable_partition(groups: tuple[jax.Array, ...]) -> jax.Array:
+    """``[N]`` int32 order that lists the indices of ``groups[0]`` first, then ``groups[1]``'s,
+    ..., then the rest, each in increasing index order (disjoint ``[N]`` bool masks).
+
+    The same permutation as a stable argsort of the group number, from running counts and one
+    scatter: a sort on XLA:CPU calls a comparator per comparison, ~N log N calls per tile.
+    """
+    n = groups[0].shape[0]
+    rest = ~functools.reduce(jnp.logical_or, groups)
+    pos = jnp.zeros(n, jnp.int32)
+    start = jnp.int32(0)
+    for g in (*groups, rest):
+        pos = jnp.where(g, start + jnp.cumsum(g, dtype=jnp.int32) - 1, pos)
+        start = start + jnp.sum(g, dtype=jnp.int32)
+    return jnp.zeros(n, jnp.int32).at[pos].set(jnp.arange(n, dtype=jnp.int32), unique_indices=True)
+
+
 def _nearest_box_culled(lo, hi, active, idx, inv, corners, chunk: int, idx_mask: int):
     """``[Rt]`` packed keys of one tile, visiting only the chunks of boxes in its frustum."""
     vis = _frustum_visible(lo, hi, active, corners)
-    order = jnp.argsort(~vis, stable=True)
+    order = _stable_partition((vis,))
     lo_s, hi_s, idx_s = lo[order], hi[order], idx[order]
     n_chunks = (jnp.sum(vis, dtype=jnp.int32) + chunk - 1) // chunk
     ix, iy, iz = inv[:, 0], inv[:, 1], inv[:, 2]
@@ -615,7 +632,7 @@ def _nearest_shape_culled(leaves, kind, vis, idx, d, inv, best, chunk: int, idx_
     """
     is_obb = vis & (kind == shapes.OBB)
     is_cyl = vis & (kind == shapes.CYLINDER)
-    order = jnp.argsort(jnp.where(is_obb, 0, jnp.where(is_cyl, 1, 2)), stable=True)
+    order = _stable_partition((is_obb, is_cyl))
     sorted_leaves = tuple(x[order] for x in leaves)
     idx_s = idx[order]
     n = idx.shape[0]

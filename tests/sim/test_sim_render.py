@@ -6,12 +6,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from spnav_jax.camera import Camera
 from spnav_jax.geometry import Pose2D
 from spnav_jax.sim.houses import generate_scene
 from spnav_jax.sim.raycast_numpy import render_numpy
-from spnav_jax.sim.render import FAR_M, render, render_batch, world_rays
+from spnav_jax.sim.render import FAR_M, _stable_partition, render, render_batch, world_rays
 from spnav_jax.sim.scene import CEILING_M, scene_arrays, stack_arrays
 
 
@@ -130,3 +132,14 @@ def test_render_batch_equals_single(house):
     vm = jax.vmap(render, in_axes=(0, 0, None))(batched, poses, cam)
     for a, b in zip(out, vm, strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.integers(0, 2), min_size=1, max_size=40))
+def test_stable_partition_matches_stable_argsort(groups):
+    """The culling's partition is the permutation of a stable argsort of the group number."""
+    g = np.asarray(groups)
+    order = _stable_partition((jnp.asarray(g == 0), jnp.asarray(g == 1)))
+    np.testing.assert_array_equal(np.asarray(order), np.argsort(g, kind="stable"))
+    one = _stable_partition((jnp.asarray(g == 1),))
+    np.testing.assert_array_equal(np.asarray(one), np.argsort(g != 1, kind="stable"))
