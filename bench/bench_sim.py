@@ -9,7 +9,9 @@ Rows: frames/s of ``render_batch`` for B cameras in one generated house padded t
 default 300 x 300; ``env.step_batch`` (dynamics + rendering) at B = 8; and the numpy reference
 (``spnav_jax.sim.raycast_numpy.render_numpy``, one frame at a time) on the same scene and
 resolution; then ProcTHOR-style houses as generated (``style="procthor"``: parts, oriented boxes,
-cylinders, textures and lighting) at 256 x 256, B = 8 and 32.
+cylinders, textures and lighting) at 256 x 256, B = 8 and 32, as one ``render_batch`` call and
+split over one thread per core (``render_batch_threaded`` with a ``HostExecutor``; one call keeps
+about 1.3 of 2 cores busy).
 "f/s wall" is from the median batch wall time, "best" from the fastest, "f/s CPU"
 from the median process CPU time (the machine is shared: CPU time is not charged while other
 jobs hold the cores); "untiled" (CPU) is the JAX caster without frustum culling (``tile=0``,
@@ -34,11 +36,12 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from spnav_jax.camera import Camera  # noqa: E402
+from spnav_jax.core.executor import HostExecutor  # noqa: E402
 from spnav_jax.geometry import Pose2D  # noqa: E402
 from spnav_jax.sim import env, navgrid  # noqa: E402
 from spnav_jax.sim.houses import generate_scene  # noqa: E402
 from spnav_jax.sim.raycast_numpy import render_numpy  # noqa: E402
-from spnav_jax.sim.render import render_batch  # noqa: E402
+from spnav_jax.sim.render import render_batch, render_batch_threaded  # noqa: E402
 from spnav_jax.sim.scene import scene_arrays  # noqa: E402
 
 
@@ -148,14 +151,19 @@ def main() -> None:
     # ProcTHOR-style houses (furniture of parts, oriented boxes, cylinders, lighting, textures),
     # as generated: 256 x 256, B = 8 and 32, one house per batch, against the numpy caster.
     cam = Camera.from_fov(256, 256, 90.0, 1.5, 30.0)
+    executor = HostExecutor()  # one thread per available core
     for seed in (3, 5) if not args.quick else (3,):
         house = generate_scene(seed, style="procthor")
         arrays = house.arrays
         p0 = jax.tree_util.tree_map(lambda x: x[0], _poses(house, 1))
         t_np = _time(functools.partial(render_numpy, arrays, p0, cam), 0.0, 2, warmup=False)[2]
         for b in (8, 32):
-            ours = functools.partial(render_batch, arrays, _poses(house, b), cam)
+            poses = _poses(house, b)
+            ours = functools.partial(render_batch, arrays, poses, cam)
             t, t_best, t_cpu = _time(ours, args.min_time)
+            # The same batch split over one thread per core (one XLA call per thread).
+            threaded = functools.partial(render_batch_threaded, arrays, poses, cam, executor)
+            t_th, t_th_best, t_th_cpu = _time(threaded, args.min_time)
             rows.append(
                 dict(
                     kind="render_procthor",
@@ -170,12 +178,17 @@ def main() -> None:
                     cpu_fps=b / t_cpu,
                     numpy_cpu_fps=1 / t_np,
                     ratio_cpu=b / t_cpu * t_np,
+                    threads=executor.num_threads,
+                    threaded_fps=b / t_th,
+                    threaded_best_fps=b / t_th_best,
+                    threaded_cpu_fps=b / t_th_cpu,
                 )
             )
             print(
                 f"procthor house {seed} ({rows[-1]['boxes']} boxes + {rows[-1]['shapes']} shapes) "
                 f"256x256 B={b}: {b / t:.1f} f/s wall (best {b / t_best:.1f}), "
-                f"{b / t_cpu:.1f} f/s CPU; numpy {1 / t_np:.2f} f/s, ratio {b / t_cpu * t_np:.0f}"
+                f"{b / t_cpu:.1f} f/s CPU; numpy {1 / t_np:.2f} f/s, ratio {b / t_cpu * t_np:.0f}; "
+                f"{executor.num_threads} threads {b / t_th:.1f} f/s wall (best {b / t_th_best:.1f})"
             )
     # The full step (dynamics + render) at B = 8, 256 x 256, 64 boxes, shared scene.
     scene, arrays = _scene_with_boxes(64)

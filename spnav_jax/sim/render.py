@@ -25,23 +25,35 @@ the ProcTHOR-style houses 96-pixel tiles and pairs of cameras measured best, on 
 64-pixel tiles and groups of 4 (bench/README.md).
 Visiting the primitives front to back with an early exit once every ray of a tile had a nearer
 hit was measured too: no faster (a tile almost always has a ray that sees to the far wall).
+One ``render_batch`` call keeps about 1.3 of 2 cores busy; :func:`render_batch_threaded` splits
+a batch over a :class:`~spnav_jax.core.executor.HostExecutor`'s threads (one XLA call each) for
+the rest (1.45-1.65x at B = 8-32 on 2 cores).
 """
 
 from __future__ import annotations
 
 import functools
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from spnav_jax.camera import Camera, pixel_rays
+from spnav_jax.core.executor import HostExecutor
 from spnav_jax.geometry import Pose2D, ego_to_world
 from spnav_jax.sim import shapes
 from spnav_jax.sim.scene import CEILING_M, SceneArrays, category_color
 
-__all__ = ["Observation", "render", "render_batch", "world_rays", "FLOOR_TILE_M", "FAR_M"]
+__all__ = [
+    "Observation",
+    "render",
+    "render_batch",
+    "render_batch_threaded",
+    "world_rays",
+    "FLOOR_TILE_M",
+    "FAR_M",
+]
 
 FLOOR_TILE_M = 0.5
 # AI2-THOR's default camera far plane.
@@ -789,3 +801,57 @@ def render_batch(
         arrays_g = jax.tree_util.tree_map(grouped, arrays)
         out = jax.lax.map(lambda ap: jax.vmap(one)(*ap), (arrays_g, poses_g))
     return jax.tree_util.tree_map(lambda x: x.reshape((n_groups * g,) + x.shape[2:])[:b], out)
+
+
+def render_batch_threaded(
+    arrays: SceneArrays,
+    poses: Pose2D,
+    camera: Camera,
+    executor: HostExecutor | None,
+    **kwargs: Any,
+) -> Observation:
+    """:func:`render_batch` split over ``executor``'s threads: one call per contiguous part.
+
+    One XLA call keeps about one core busy; the parts run at once, one per thread, so a batch
+    uses every core the executor has. The parts are equal whole groups of cameras (the last
+    padded with its last pose, the padding dropped), so one part size compiles and every camera
+    is rendered in the same vmap as in one call: the images are :func:`render_batch`'s (the
+    same pixels and instances; XLA may fuse a part of a single camera group differently, which
+    can move a depth by its last bit). Host-level (not jittable). ``executor`` None or of one
+    thread, or a batch of one group: one call.
+
+    Args:
+      arrays: the scene, shared ``[N, ...]`` or per frame ``[B, N, ...]`` leaves.
+      poses: ``[B]`` poses.
+      camera: the camera.
+      executor: the threads to use.
+      **kwargs: :func:`render_batch`'s keyword arguments (``ceiling_m``, ``tile``, ...).
+    Returns:
+      ``[B, ...]`` leaves.
+    """
+    b = int(poses.x.shape[0])
+    threads = 1 if executor is None else executor.num_threads
+    # Parts hold whole camera groups, so every part vmaps exactly the groups one call would.
+    _, group = _defaults(arrays, kwargs.get("tile"), kwargs.get("group"))
+    g = max(1, min(group, b))
+    size = math.ceil(math.ceil(b / threads) / g) * g
+    k = math.ceil(b / size)
+    if k <= 1:
+        return render_batch(arrays, poses, camera, **kwargs)
+    pad = size * k - b
+    shared = arrays.box_min.ndim == 2
+
+    def padded(x):
+        return jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)], axis=0) if pad else x
+
+    poses_p = jax.tree_util.tree_map(padded, poses)
+    arrays_p = arrays if shared else jax.tree_util.tree_map(padded, arrays)
+
+    def part(i: int) -> Observation:
+        sl = slice(i * size, (i + 1) * size)
+        a = arrays_p if shared else jax.tree_util.tree_map(lambda x: x[sl], arrays_p)
+        p = jax.tree_util.tree_map(lambda x: x[sl], poses_p)
+        return jax.block_until_ready(render_batch(a, p, camera, **kwargs))
+
+    outs = executor.map(part, range(k))
+    return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs, axis=0)[:b], *outs)

@@ -10,10 +10,18 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from spnav_jax.camera import Camera
+from spnav_jax.core.executor import HostExecutor
 from spnav_jax.geometry import Pose2D
 from spnav_jax.sim.houses import generate_scene
 from spnav_jax.sim.raycast_numpy import render_numpy
-from spnav_jax.sim.render import FAR_M, _stable_partition, render, render_batch, world_rays
+from spnav_jax.sim.render import (
+    FAR_M,
+    _stable_partition,
+    render,
+    render_batch,
+    render_batch_threaded,
+    world_rays,
+)
 from spnav_jax.sim.scene import CEILING_M, scene_arrays, stack_arrays
 
 
@@ -132,6 +140,28 @@ def test_render_batch_equals_single(house):
     vm = jax.vmap(render, in_axes=(0, 0, None))(batched, poses, cam)
     for a, b in zip(out, vm, strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+@pytest.mark.parametrize("b", [1, 3, 4])
+def test_render_batch_threaded_equals_one_call(house, b):
+    """Split over two threads (B = 3: the last part padded), shared and per-frame scenes."""
+    cam = Camera.from_fov(24, 16, 90.0, 1.5, 30.0)
+    poses = Pose2D.create(
+        jnp.linspace(1.5, 3.0, b), jnp.linspace(3.0, 1.5, b), jnp.arange(b, dtype=jnp.float32)
+    )
+    other = generate_scene(9).arrays
+    per_frame = stack_arrays([house.arrays if i % 2 else other for i in range(b)])
+    with HostExecutor(2) as ex:
+        for arrays in (house.arrays, per_frame):
+            want = render_batch(arrays, poses, cam, tile=4)
+            for executor in (ex, None):
+                got = render_batch_threaded(arrays, poses, cam, executor, tile=4)
+                assert [a.shape for a in got] == [w.shape for w in want]
+                # XLA may fuse a part of one camera group differently: the last bit of depth
+                np.testing.assert_allclose(got.depth, want.depth, rtol=1e-6, atol=0)
+                np.testing.assert_array_equal(got.instance, want.instance)
+                diff = np.abs(np.asarray(got.rgb, int) - np.asarray(want.rgb, int))
+                assert diff.max() <= 1
 
 
 @settings(max_examples=40, deadline=None)
