@@ -18,6 +18,7 @@ reference (its env.step warm-up).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -181,15 +182,19 @@ class SkfmmPlanner:
         return act
 
 
-def run_reference(episodes, config: RunConfig, replay=None) -> list[metrics.EpisodeMetrics]:
+def run_reference(
+    episodes, config: RunConfig, replay=None, step_rgb: bool = True
+) -> list[metrics.EpisodeMetrics]:
     """One episode at a time: env.step (jitted, B = 1), NumpyMap, SkfmmPlanner.
 
     ``replay``: per episode, actions to execute instead of the planner's own (it still maps
     and plans every step, so the work per step is the same): the reference then walks exactly
     the given trajectories, and its time compares with ours episode for episode.
+    ``step_rgb`` False: the steps render depth only (``EnvConfig.render_rgb``), as ours do.
     """
     mcfg = map_config(config)
     ecfg = config.env_config()
+    step_ecfg = dataclasses.replace(ecfg, render_rgb=step_rgb)
     pc = PlannerConfig(map=mcfg)
     pointer = pointers.OraclePointer()
     out = []
@@ -228,7 +233,7 @@ def run_reference(episodes, config: RunConfig, replay=None) -> list[metrics.Epis
                 if not todo:
                     break
                 act = plan.prev_action = todo.pop(0)
-            state, obs = env_lib.step(scene.arrays, state, jnp.int32(act), ecfg)
+            state, obs = env_lib.step(scene.arrays, state, jnp.int32(act), step_ecfg)
             p = state.pose
             positions.append((float(p.x), float(p.z)))
             if act == actions.DONE:
@@ -323,21 +328,40 @@ def main() -> None:
         ("reference, our trajectories", len(eps), rep_s, 60 * len(eps) / rep_s, rep_sr, rep_steps),
     )
     print(f"reference replaying ours: {len(eps)} episodes in {rep_s:.1f} s", flush=True)
+    # Ours renders no colour after the first frame (nothing reads it); the same for the
+    # reference, so that the simulator's saving is not counted as the pipeline's.
+    t = time.perf_counter()
+    rep_d = run_reference(eps, RunConfig(), replay=[r.actions for r in res], step_rgb=False)
+    rep_d_s = time.perf_counter() - t
+    assert sum(m.steps for m in rep_d) == n_steps
+    rows.insert(
+        2,
+        (
+            "reference, our trajectories, depth-only steps",
+            len(eps),
+            rep_d_s,
+            60 * len(eps) / rep_d_s,
+            float(np.mean([m.success for m in rep_d])),
+            n_steps,
+        ),
+    )
+    print(f"reference replaying ours, depth-only steps: {rep_d_s:.1f} s", flush=True)
 
     print()
     # Episodes differ in length (and the reference fails more, often early), so the agent
     # steps per second are reported beside the episodes per minute.
     ref_sps = ref_steps / ref_s
     rep_epm = 60 * len(eps) / rep_s
+    rep_d_epm = 60 * len(eps) / rep_d_s
     head = ["pipeline", "episodes", "seconds", "episodes/min", "x ref", "x ref (same traj.)"]
-    head += ["steps/s", "x ref", "SR"]
+    head += ["x depth-only ref (same traj.)", "steps/s", "x ref", "SR"]
     print("| " + " | ".join(head) + " |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for name, n, s, epm, sr, st in rows:
         sps = st / s
         print(
             f"| {name} | {n} | {s:.1f} | {epm:.1f} | {epm / ref_epm:.2f} | {epm / rep_epm:.2f} | "
-            f"{sps:.1f} | {sps / ref_sps:.2f} | {sr:.2f} |"
+            f"{epm / rep_d_epm:.2f} | {sps:.1f} | {sps / ref_sps:.2f} | {sr:.2f} |"
         )
     doc = {
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),

@@ -259,9 +259,10 @@ class _Static(NamedTuple):
     spec: AgentSpec
     mcfg: mapping.MapConfig
     ecfg: env_lib.EnvConfig
+    step_rgb: bool = True  # whether a step renders colour (a recording or re-pointing reads it)
 
     def _key(self) -> tuple:
-        return (self.spec.navigator, self.mcfg, self.ecfg)
+        return (self.spec.navigator, self.mcfg, self.ecfg, self.step_rgb)
 
     def __hash__(self) -> int:
         return hash(self._key())
@@ -320,8 +321,12 @@ def _lift_goal_one(
 
 @functools.partial(jax.jit, static_argnames=("static",), donate_argnums=(0,))
 def _step(lanes: Lanes, static: _Static) -> tuple[Lanes, jax.Array, Any, Any]:
-    """Stage 2: one lockstep step of every lane: act, simulate + render, fuse."""
-    spec, mcfg, ecfg = static
+    """Stage 2: one lockstep step of every lane: act, simulate + render, fuse.
+
+    The frame's colour is rendered only when something reads it (``static.step_rgb``): depth
+    and instance are the same either way."""
+    spec, mcfg = static.spec, static.mcfg
+    ecfg = dataclasses.replace(static.ecfg, render_rgb=static.step_rgb)
     nav = spec.navigator
     obs_nav = NavObs(
         pose=_map_pose(_agent_pose(lanes.env), lanes.offset),
@@ -856,7 +861,10 @@ def run_episodes(
         raise ValueError(f"episode_index has {len(idx)} entries for {len(episodes)} episodes")
     mcfg = map_config(config)
     spec = dataclasses.replace(spec, navigator=bind_map(spec.navigator, mcfg, config.camera))
-    static = _Static(spec, mcfg, config.env_config())
+    # A step's colour is read only by a recording and by pointing again; the first frame of
+    # every episode (the reset) is always rendered in colour for the pointer.
+    step_rgb = logger is not None or _repoint_every(spec) > 0
+    static = _Static(spec, mcfg, config.env_config(), step_rgb)
     lock = threading.Lock()
     shared = _Shared(
         episodes,

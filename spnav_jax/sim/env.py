@@ -76,6 +76,9 @@ class EnvConfig:
       max_steps: the episode ends (``done``) after this many actions.
       collision_y_min_m, collision_y_max_m: boxes overlapping this height band block the agent.
       noise: depth, actuation and odometry noise (default: none, the clean track).
+      render_rgb: False renders depth and instance only (``render(colour=False)``: the same
+        values, a black RGB, ~1.5x faster on the ProcTHOR-style houses); for steps whose colour
+        nobody reads (the evaluation runner's, unless it records or points again).
     """
 
     step_m: float = 0.25
@@ -87,6 +90,7 @@ class EnvConfig:
     collision_y_min_m: float = navgrid.COLLISION_Y_MIN_M
     collision_y_max_m: float = navgrid.COLLISION_Y_MAX_M
     noise: noise_lib.NoiseConfig = dataclasses.field(default_factory=noise_lib.NoiseConfig)
+    render_rgb: bool = True
 
     def __post_init__(self) -> None:
         if not (self.step_m > 0 and math.isfinite(self.step_m)):
@@ -104,6 +108,8 @@ class EnvConfig:
                 f"need collision_y_min_m < collision_y_max_m, got {self.collision_y_min_m}, "
                 f"{self.collision_y_max_m}"
             )
+        if not isinstance(self.render_rgb, bool):
+            raise TypeError(f"render_rgb must be a bool, got {self.render_rgb!r}")
         if not isinstance(self.noise, noise_lib.NoiseConfig):
             raise TypeError(f"noise must be a NoiseConfig, got {type(self.noise).__name__}")
 
@@ -249,7 +255,7 @@ def _noisy_dynamics(arrays: SceneArrays, state: EnvState, action: jax.Array, con
 
 
 def _observe(arrays: SceneArrays, state: EnvState, config: EnvConfig) -> Observation:
-    obs = render(arrays, state.pose, config.camera, config.ceiling_m)
+    obs = render(arrays, state.pose, config.camera, config.ceiling_m, colour=config.render_rgb)
     return _noisy_depth(obs, state.key, config)
 
 
@@ -312,7 +318,9 @@ def reset_batch(
     """
     b = jnp.shape(start_poses.x)[0]
     state = jax.vmap(_reset_state)(start_poses, _key(keys, (b,)))
-    obs = render_batch(arrays, state.pose, config.camera, config.ceiling_m)
+    obs = render_batch(
+        arrays, state.pose, config.camera, config.ceiling_m, colour=config.render_rgb
+    )
     return state, _noisy_depth(obs, state.key, config)
 
 
@@ -327,5 +335,7 @@ def step_batch(
     shared = arrays.box_min.ndim == 2
     dyn = jax.vmap(_dynamics, in_axes=(None if shared else 0, 0, 0, None))
     state = dyn(arrays, state, action, config)
-    obs = render_batch(arrays, state.pose, config.camera, config.ceiling_m)
+    obs = render_batch(
+        arrays, state.pose, config.camera, config.ceiling_m, colour=config.render_rgb
+    )
     return state, _noisy_depth(obs, state.key, config)

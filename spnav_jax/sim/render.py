@@ -532,6 +532,7 @@ def _render(
     chunk: int,
     far_m: float,
     tile: int,
+    colour: bool = True,
 ) -> Observation:
     h, w = camera.height, camera.width
     origin = _origin(pose, camera)
@@ -583,11 +584,13 @@ def _render(
                 best = _nearest_shape_culled(
                     (s_centre, s_half, s_rot), s_kind, vis, s_idx, d, inv, best, chunk, idx_mask
                 )
-        if not m:
-            return _shade_boxes(
-                table, origin, d, inv, best, idx_mask, arrays.light, ceiling_m, far_m
-            )
-        return _shade(table, origin, d, inv, best, idx_mask, arrays.light, ceiling_m, far_m)
+        shade = _shade if m else _shade_boxes
+        rgb, depth, instance = shade(
+            table, origin, d, inv, best, idx_mask, arrays.light, ceiling_m, far_m
+        )
+        if not colour:  # XLA drops the colour arithmetic that nothing reads any more
+            rgb = tuple(jnp.zeros_like(c) for c in rgb)
+        return rgb, depth, instance
 
     rgb, depth, instance = jax.lax.map(one_tile, rays)
 
@@ -736,7 +739,7 @@ def _nearest_shape_all(centre, half, rot, kind, idx, d, inv, chunk: int, idx_mas
     return best
 
 
-@functools.partial(jax.jit, static_argnames=("ceiling_m", "chunk", "far_m", "tile"))
+@functools.partial(jax.jit, static_argnames=("ceiling_m", "chunk", "far_m", "tile", "colour"))
 def render(
     arrays: SceneArrays,
     pose: Pose2D,
@@ -745,6 +748,7 @@ def render(
     chunk: int = DEFAULT_CHUNK,
     far_m: float = FAR_M,
     tile: int | None = None,
+    colour: bool = True,
 ) -> Observation:
     """Render one frame (jit-compiled; vmap over ``arrays``/``pose`` for a batch).
 
@@ -757,12 +761,17 @@ def render(
       far_m: far clipping distance (static): hits beyond it are "no return" (depth 0).
       tile: image tile side in pixels for per-tile frustum culling (static; 0: no culling;
         None: 64 for box-only scenes, 96 with shapes).
+      colour: False renders depth and instance only (static): the same values, a black RGB,
+        and none of the shading's texture and lighting work (~1.5x faster on the ProcTHOR-style
+        houses).
     """
     tile, _ = _defaults(arrays, tile, 1)
-    return _render(arrays, pose, camera, ceiling_m, chunk, far_m, tile)
+    return _render(arrays, pose, camera, ceiling_m, chunk, far_m, tile, colour)
 
 
-@functools.partial(jax.jit, static_argnames=("ceiling_m", "chunk", "group", "far_m", "tile"))
+@functools.partial(
+    jax.jit, static_argnames=("ceiling_m", "chunk", "group", "far_m", "tile", "colour")
+)
 def render_batch(
     arrays: SceneArrays,
     poses: Pose2D,
@@ -772,12 +781,14 @@ def render_batch(
     group: int | None = None,
     far_m: float = FAR_M,
     tile: int | None = None,
+    colour: bool = True,
 ) -> Observation:
     """Render ``B`` frames: ``[B]`` poses; arrays shared ``[N, ...]`` or per frame ``[B, N, ...]``.
 
     Cameras are rendered ``group`` at a time (vmap inside ``lax.map``); B need not be a multiple
     of ``group`` (the batch is padded and the padding dropped). ``tile`` / ``group`` None: the
     measured defaults of the scene's kind (:data:`BOX_DEFAULTS`, :data:`SHAPE_DEFAULTS`).
+    ``colour`` False: depth and instance only, as in :func:`render`.
     Returns ``[B, ...]`` leaves.
     """
     tile, group = _defaults(arrays, tile, group)
@@ -793,7 +804,13 @@ def render_batch(
 
     poses_g = jax.tree_util.tree_map(grouped, poses)
     one = functools.partial(
-        _render, camera=camera, ceiling_m=ceiling_m, chunk=chunk, far_m=far_m, tile=tile
+        _render,
+        camera=camera,
+        ceiling_m=ceiling_m,
+        chunk=chunk,
+        far_m=far_m,
+        tile=tile,
+        colour=colour,
     )
     if shared:
         out = jax.lax.map(lambda p: jax.vmap(lambda q: one(arrays, q))(p), poses_g)

@@ -220,3 +220,33 @@ def test_map_quality_scores_each_final_map(tiny_episodes, small_run):
         # Clean depth and pose: the explored obstacle cells mostly agree with the boxes.
         assert 0.5 < r.map_iou <= 1.0
         assert r.to_dict()["map_iou"] == r.map_iou
+
+
+def test_steps_render_no_colour_unless_read_and_results_do_not_change(
+    tiny_episodes, small_run, monkeypatch
+):
+    """Without a recording or re-pointing, a step's frame has depth but no colour (nothing reads
+    it); forcing colour on changes no action or position."""
+    spec, ptr = agents.agent_spec("spnav"), pointers.OraclePointer()
+    gt = _gt_reasoner(tiny_episodes)
+    step = runner._step
+    seen = []
+
+    def spy(force):
+        def run_step(lanes, static):
+            out = step(lanes, static._replace(step_rgb=True) if force else static)
+            obs = out[2]
+            seen.append((force, bool(np.asarray(obs.rgb).any()), bool(np.asarray(obs.depth).any())))
+            return out
+
+        return run_step
+
+    monkeypatch.setattr(runner, "_step", spy(False))
+    plain = runner.run_episodes(tiny_episodes, spec, gt, ptr, small_run)
+    monkeypatch.setattr(runner, "_step", spy(True))
+    coloured = runner.run_episodes(tiny_episodes, spec, gt, ptr, small_run)
+    assert {(rgb, depth) for force, rgb, depth in seen if not force} == {(False, True)}
+    assert all(rgb for force, rgb, _ in seen if force)
+    assert [r.actions for r in plain] == [r.actions for r in coloured]
+    for a, b in zip(plain, coloured, strict=True):
+        np.testing.assert_array_equal(a.positions, b.positions)

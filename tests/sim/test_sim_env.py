@@ -146,6 +146,24 @@ def test_config_validation():
     with pytest.raises(ValueError, match="turn_deg"):
         env.EnvConfig(turn_deg=0.0)
     assert hash(env.EnvConfig()) == hash(env.EnvConfig())
+    with pytest.raises(TypeError, match="render_rgb"):
+        env.EnvConfig(render_rgb=1)
+
+
+def test_depth_only_steps_equal_coloured_ones():
+    _, arr = _room()
+    bare = env.EnvConfig(camera=CAM, max_steps=50, render_rgb=False)
+    poses = Pose2D.create(jnp.array([-0.5, 0.5]), jnp.array([-0.5, 0.2]), jnp.array([0.0, 2.0]))
+    s_full, o_full = env.reset_batch(arr, poses, CFG)
+    s_bare, o_bare = env.reset_batch(arr, poses, bare)
+    act = jnp.array([Action.MOVE_AHEAD, Action.ROTATE_LEFT], jnp.int32)
+    (_, f), (_, b) = env.step_batch(arr, s_full, act, CFG), env.step_batch(arr, s_bare, act, bare)
+    for full, plain in ((o_full, o_bare), (f, b)):
+        np.testing.assert_array_equal(plain.depth, full.depth)
+        np.testing.assert_array_equal(plain.instance, full.instance)
+        assert not np.asarray(plain.rgb).any() and np.asarray(full.rgb).any()
+    one = env.step(arr, jax.tree_util.tree_map(lambda x: x[0], s_bare), act[0], bare)[1]
+    np.testing.assert_array_equal(one.depth, f.depth[0])
 
 
 def test_rendered_depth_fused_puts_walls_in_the_right_cells():

@@ -173,3 +173,17 @@ def test_stable_partition_matches_stable_argsort(groups):
     np.testing.assert_array_equal(np.asarray(order), np.argsort(g, kind="stable"))
     one = _stable_partition((jnp.asarray(g == 1),))
     np.testing.assert_array_equal(np.asarray(one), np.argsort(g != 1, kind="stable"))
+
+
+def test_colour_off_renders_the_same_depth_and_instance(house):
+    cam = Camera.from_fov(24, 16, 90.0, 1.5, 30.0)
+    poses = Pose2D.create(jnp.array([2.0, 3.0]), jnp.array([2.0, 1.5]), jnp.array([0.3, 2.0]))
+    for arrays in (house.arrays, generate_scene(4, style="boxes").arrays):
+        full = render_batch(arrays, poses, cam)
+        bare = render_batch(arrays, poses, cam, colour=False)
+        np.testing.assert_array_equal(bare.depth, full.depth)
+        np.testing.assert_array_equal(bare.instance, full.instance)
+        assert bare.rgb.shape == full.rgb.shape and not np.asarray(bare.rgb).any()
+        assert np.asarray(full.rgb).any()
+        one = render(arrays, jax.tree_util.tree_map(lambda x: x[0], poses), cam, colour=False)
+        np.testing.assert_array_equal(one.depth, full.depth[0])
