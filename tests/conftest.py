@@ -4,10 +4,24 @@ import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
+import jax  # noqa: E402
 import pytest  # noqa: E402
 
 from spnav_jax.camera import Camera  # noqa: E402
 from spnav_jax.mapping import MapConfig  # noqa: E402
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _drop_compiled_programs():
+    """Drop every compiled XLA program after each test module.
+
+    Each CPU executable keeps ~18 memory mappings of its own. The whole suite in one process
+    compiles thousands of programs, which passed the kernel's ``vm.max_map_count`` (65,530) and
+    crashed the process with a segmentation fault around the 570th test. Modules rarely share
+    shapes, so recompiling costs little.
+    """
+    yield
+    jax.clear_caches()
 
 
 @pytest.fixture(scope="session")

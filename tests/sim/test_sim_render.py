@@ -165,9 +165,10 @@ def test_render_batch_threaded_equals_one_call(house, b):
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.lists(st.integers(0, 2), min_size=1, max_size=40))
+@given(st.lists(st.integers(0, 2), min_size=40, max_size=40))
 def test_stable_partition_matches_stable_argsort(groups):
-    """The culling's partition is the permutation of a stable argsort of the group number."""
+    """The culling's partition is the permutation of a stable argsort of the group number
+    (one length: every example reuses one compiled program)."""
     g = np.asarray(groups)
     order = _stable_partition((jnp.asarray(g == 0), jnp.asarray(g == 1)))
     np.testing.assert_array_equal(np.asarray(order), np.argsort(g, kind="stable"))
