@@ -10,18 +10,32 @@ import pytest  # noqa: E402
 from spnav_jax.camera import Camera  # noqa: E402
 from spnav_jax.mapping import MapConfig  # noqa: E402
 
+# Drop the compiled programs once the process holds this many memory mappings (the kernel's
+# vm.max_map_count is 65,530 by default).
+_MAPPINGS_LIMIT = 30_000
+
+
+def _mappings() -> int:
+    """Memory mappings of this process (0 where /proc is not available)."""
+    try:
+        with open("/proc/self/maps") as f:
+            return sum(1 for _ in f)
+    except OSError:
+        return 0
+
 
 @pytest.fixture(autouse=True, scope="module")
 def _drop_compiled_programs():
-    """Drop every compiled XLA program after each test module.
+    """After a test module, drop every compiled XLA program if mappings are running out.
 
     Each CPU executable keeps ~18 memory mappings of its own. The whole suite in one process
-    compiles thousands of programs, which passed the kernel's ``vm.max_map_count`` (65,530) and
-    crashed the process with a segmentation fault around the 570th test. Modules rarely share
-    shapes, so recompiling costs little.
+    compiles thousands of programs; it passed ``vm.max_map_count`` and crashed with a
+    segmentation fault around the 570th test. Clearing only past a threshold keeps the
+    programs that later modules share (recompiling them after every module cost minutes).
     """
     yield
-    jax.clear_caches()
+    if _mappings() > _MAPPINGS_LIMIT:
+        jax.clear_caches()
 
 
 @pytest.fixture(scope="session")
