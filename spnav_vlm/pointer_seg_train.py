@@ -46,7 +46,16 @@ from spnav_vlm.pointer_seg import (
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Views", "load_views", "qa_items", "qa_accuracy", "TrainConfig", "train", "main"]
+__all__ = [
+    "Views",
+    "load_views",
+    "qa_items",
+    "qa_accuracy",
+    "TrainConfig",
+    "train",
+    "export_last",
+    "main",
+]
 
 
 @dataclasses.dataclass
@@ -380,6 +389,29 @@ class _CachedLogits(SegPointer):
         return self._memo[key]
 
 
+def export_last(out: str | Path) -> Path:
+    """Write a run's final weights (``out/state.pt``) as a checkpoint ``out/last`` beside
+    ``out/best`` (whose config document it copies, with the final evaluation as ``"best"``), so
+    that the final and the best-by-val weights can both be tuned and compared on val.
+
+    Raises:
+      FileNotFoundError: ``out`` has no ``state.pt`` or no ``best`` checkpoint.
+    """
+    from spnav_vlm.pointer_seg import load_checkpoint, save_checkpoint
+
+    out = Path(out)
+    if not (out / "state.pt").is_file():
+        raise FileNotFoundError(f"{out} has no state.pt (not a training run's --out)")
+    model, doc = load_checkpoint(out / "best")
+    state = torch.load(out / "state.pt", map_location="cpu", weights_only=False)
+    model.load_state_dict(state["model"])
+    extra = {k: v for k, v in doc.items() if k not in ("model", "classes", "geometry")}
+    extra.pop("geometry_search", None)
+    extra.pop("confidence", None)
+    extra["best"] = state["history"][-1] if state["history"] else {"step": state["step"]}
+    return save_checkpoint(model, out / "last", extra)
+
+
 def tune_geometry(ckpt: Path, val: Path, grid: dict[str, list]) -> dict:
     """Choose :class:`~spnav_vlm.pointer_seg.PointerGeometry` scalars on the val split's QA
     pairs (every combination of ``grid``; ties keep the earlier one) and store the best in
@@ -432,7 +464,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--init", type=Path, default=None, help="start from this checkpoint's weights")
     p.add_argument("--plot", action="store_true", help="only plot OUT/metrics.json")
     p.add_argument(
-        "--tune", action="store_true", help="only choose the geometry of OUT/best on --val"
+        "--tune", action="store_true", help="only choose the geometry of OUT/CKPT on --val"
+    )
+    p.add_argument(
+        "--tune-ckpt", default="best", help="the checkpoint under OUT that --tune tunes (best)"
+    )
+    p.add_argument(
+        "--export-last",
+        action="store_true",
+        help="only write OUT/last from OUT/state.pt (the final weights, beside OUT/best)",
     )
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
@@ -440,9 +480,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.plot:
         plot_curve(args.out / "metrics.json", args.out / "training_curve.png")
         return 0
+    if args.export_last:
+        log.info("wrote %s", export_last(args.out))
+        return 0
     if args.tune:
         grid = {"class_threshold": [1.0, 0.5, 0.35, 0.25, 0.15], "min_pixels": [12, 40]}
-        res = tune_geometry(args.out / "best", args.val, grid)
+        res = tune_geometry(args.out / args.tune_ckpt, args.val, grid)
         log.info("chosen: %s", json.dumps({"geometry": res["geometry"], "val": res["val"]}))
         return 0
     mcfg = SegNetConfig(args.image_size, tuple(args.widths), not args.no_depth, args.backbone)

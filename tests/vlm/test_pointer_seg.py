@@ -268,6 +268,15 @@ def test_training_learns_and_resumes_to_the_same_weights(tmp_path, monkeypatch):
     assert straight["history"][-1]["train_loss"] < straight["history"][0]["train_loss"] * 1.5
     pst.plot_curve(tmp_path / "a" / "metrics.json", tmp_path / "a" / "curve.png")
     assert (tmp_path / "a" / "curve.png").stat().st_size > 1000
+    # The final weights as a checkpoint beside the best-by-val one (they differ here: the best
+    # is an earlier evaluation's or the same step's; the export must carry the final state).
+    last = pst.export_last(tmp_path / "a")
+    model, doc = ps.load_checkpoint(last)
+    for k, v in model.state_dict().items():
+        torch.testing.assert_close(v, a[k])
+    assert doc["best"]["step"] == 6 and "geometry" not in doc
+    with pytest.raises(FileNotFoundError, match="state.pt"):
+        pst.export_last(tmp_path / "nothing")
 
 
 def test_class_weights_are_bounded_and_favour_rare_classes():
