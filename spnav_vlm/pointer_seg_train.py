@@ -53,6 +53,7 @@ __all__ = [
     "qa_accuracy",
     "TrainConfig",
     "train",
+    "concat_views",
     "export_last",
     "main",
 ]
@@ -68,6 +69,32 @@ class Views:
     y: np.ndarray
     rgb: dict[str, np.ndarray]
     depth: dict[str, np.ndarray]
+
+
+def concat_views(parts: list[Views]) -> Views:
+    """Several splits' views as one training set (names must not repeat across them).
+
+    Raises:
+      ValueError: no parts, input shapes that differ, or an image name in two parts.
+    """
+    if not parts:
+        raise ValueError("concat_views needs at least one Views")
+    if len(parts) == 1:
+        return parts[0]
+    shapes = {p.x.shape[1:] for p in parts}
+    if len(shapes) != 1:
+        raise ValueError(f"views of different input shapes cannot be joined: {sorted(shapes)}")
+    names = [n for p in parts for n in p.names]
+    if len(set(names)) != len(names):
+        dup = next(n for n in names if names.count(n) > 1)
+        raise ValueError(f"image {dup!r} is in more than one training directory")
+    return Views(
+        names,
+        np.concatenate([p.x for p in parts]),
+        np.concatenate([p.y for p in parts]),
+        {k: v for p in parts for k, v in p.rgb.items()},
+        {k: v for p in parts for k, v in p.depth.items()},
+    )
 
 
 def _camera():
@@ -444,7 +471,9 @@ def tune_geometry(ckpt: Path, val: Path, grid: dict[str, list]) -> dict:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--train", type=Path, required=True)
+    p.add_argument(
+        "--train", type=Path, nargs="+", required=True, help="one or more split directories"
+    )
     p.add_argument("--val", type=Path, required=True)
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--image-size", type=int, default=128)
@@ -500,7 +529,7 @@ def main(argv: list[str] | None = None) -> int:
         eval_views=args.eval_views,
     )
     t0 = time.perf_counter()
-    tv = load_views(args.train, mcfg.image_size)
+    tv = concat_views([load_views(d, mcfg.image_size) for d in args.train])
     vv = load_views(args.val, mcfg.image_size, keep_frames=True)
     items = qa_items(args.val, args.eval_qa)
     log.info(

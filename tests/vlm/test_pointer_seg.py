@@ -241,6 +241,19 @@ def _synthetic_views(n: int, seed: int) -> pst.Views:
     return pst.Views(names, x, y, rgb, depth)
 
 
+def test_views_of_several_directories_join_and_refuse_repeated_images():
+    a, b = _synthetic_views(3, 0), _synthetic_views(2, 1)
+    b = pst.Views([f"b{n}" for n in b.names], b.x, b.y, {}, {})
+    joined = pst.concat_views([a, b])
+    assert joined.names == a.names + b.names and joined.x.shape[0] == 5
+    np.testing.assert_array_equal(joined.y[3:], b.y)
+    assert pst.concat_views([a]) is a
+    with pytest.raises(ValueError, match="more than one"):
+        pst.concat_views([a, a])
+    with pytest.raises(ValueError, match="at least one"):
+        pst.concat_views([])
+
+
 def test_training_learns_and_resumes_to_the_same_weights(tmp_path, monkeypatch):
     monkeypatch.setattr(pst, "_camera", lambda: Camera.default(32))
     tv, vv = _synthetic_views(16, 0), _synthetic_views(4, 1)
