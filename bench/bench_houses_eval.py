@@ -83,9 +83,9 @@ def run_child(style: str, args, root: Path | None = None) -> dict:
     """One style in a fresh process; ``root``: a checkout whose code it runs (default: this one)."""
     script, env, cwd = Path(__file__).resolve(), dict(os.environ), None
     if root is not None:
-        # The baseline's own bench_eval (its _gt_reasoner) and package come first on the path.
+        # The baseline's own bench_eval (its _gt_reasoner) and package come first on the path;
+        # main() put a copy of this script in its bench/.
         script = root / "bench" / Path(__file__).name
-        script.write_text(Path(__file__).read_text())
         env["PYTHONPATH"] = str(root)
         cwd = str(root)
     cmd = [sys.executable, str(script), "--one", style]
@@ -119,6 +119,7 @@ def main() -> None:
             check=True,
             capture_output=True,
         )
+        (base / "bench" / Path(__file__).name).write_text(Path(__file__).read_text())
         runs.insert(0, (f"boxes@{args.baseline}", "boxes", base))
     rows = []
     try:

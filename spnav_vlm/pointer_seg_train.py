@@ -432,9 +432,9 @@ def export_last(out: str | Path) -> Path:
     model, doc = load_checkpoint(out / "best")
     state = torch.load(out / "state.pt", map_location="cpu", weights_only=False)
     model.load_state_dict(state["model"])
-    extra = {k: v for k, v in doc.items() if k not in ("model", "classes", "geometry")}
-    extra.pop("geometry_search", None)
-    extra.pop("confidence", None)
+    # The geometry and the confidence were fitted to the best weights: --tune refits them.
+    fitted = ("model", "classes", "geometry", "geometry_search", "confidence")
+    extra = {k: v for k, v in doc.items() if k not in fitted}
     extra["best"] = state["history"][-1] if state["history"] else {"step": state["step"]}
     return save_checkpoint(model, out / "last", extra)
 
