@@ -448,6 +448,10 @@ class PointerGeometry:
         softmax probability reaches this (1.0: argmax only).
       relation: the relation rules (the dataset's, with ``min_pixels`` unused here).
       relaxed: the rules tried when no instance satisfies ``relation`` strictly.
+      fallback_threshold: when no instance of a category is found with ``class_threshold``,
+        its pixels are taken again at this probability (1.0: no second try).
+      flip_average: average the logits of the frame and of its mirror image (the mirrored
+        logits mirrored back): one batch of two through the network, test-time augmentation.
     """
 
     min_pixels: int = 12
@@ -465,6 +469,8 @@ class PointerGeometry:
         closer_margin_m=0.1,
         max_pair_distance_m=5.0,
     )
+    fallback_threshold: float = 1.0
+    flip_average: bool = False
 
 
 def _interior(mask: np.ndarray) -> np.ndarray:
@@ -536,7 +542,10 @@ class SegPointer:
         x = torch.from_numpy(preprocess(rgb, depth, height, size))[None]
         if not self.model.config.use_depth:
             x = x[:, :3]
-        return self.model(x)[0].numpy()
+        if not self.geometry.flip_average:
+            return self.model(x)[0].numpy()
+        out = self.model(torch.cat([x, x.flip(-1)]))
+        return (0.5 * (out[0] + out[1].flip(-1))).numpy()
 
     def segment(self, rgb: np.ndarray, depth: np.ndarray, height: np.ndarray):
         """``(category[H, W] int, logits[K, s, s])``: the argmax class upsampled to the frame."""
@@ -555,10 +564,13 @@ class SegPointer:
         parsed = self._parser(goal.text)
         return parsed if parsed.status == "ok" else goal
 
-    def _class_mask(self, cat: np.ndarray, logits: np.ndarray, cid: int, memo: dict):
-        """``[H, W]`` pixels of class ``cid``: the argmax, or probability >= the threshold."""
+    def _class_mask(
+        self, cat: np.ndarray, logits: np.ndarray, cid: int, memo: dict, tau: float | None = None
+    ):
+        """``[H, W]`` pixels of class ``cid``: the argmax, or probability >= ``tau`` (default:
+        the geometry's ``class_threshold``)."""
         mask = cat == cid
-        tau = self.geometry.class_threshold
+        tau = self.geometry.class_threshold if tau is None else tau
         if tau < 1.0:
             if "lse" not in memo:
                 top = logits.max(0)
@@ -576,6 +588,9 @@ class SegPointer:
         min_px = max(3, int(round(g.min_pixels * h * w / 65536)))
         mask = cat == cid if logits is None else self._class_mask(cat, logits, cid, memo)
         comps = instances(mask & valid, depth, min_px)
+        if not comps and logits is not None and g.fallback_threshold < g.class_threshold:
+            mask = self._class_mask(cat, logits, cid, memo, g.fallback_threshold)
+            comps = instances(mask & valid, depth, min_px)
         return [
             (seen_from_mask(m, xyz, pose, object_type, base_id + i), m) for i, m in enumerate(comps)
         ]

@@ -410,7 +410,7 @@ class _CachedLogits(SegPointer):
         self._memo = memo
 
     def logits(self, rgb, depth, height):
-        key = id(rgb)
+        key = (id(rgb), self.geometry.flip_average)
         if key not in self._memo:
             self._memo[key] = super().logits(rgb, depth, height)
         return self._memo[key]
@@ -513,7 +513,12 @@ def main(argv: list[str] | None = None) -> int:
         log.info("wrote %s", export_last(args.out))
         return 0
     if args.tune:
-        grid = {"class_threshold": [1.0, 0.5, 0.35, 0.25, 0.15], "min_pixels": [12, 40]}
+        grid = {
+            "class_threshold": [1.0, 0.5, 0.25],
+            "min_pixels": [12, 40],
+            "fallback_threshold": [1.0, 0.1, 0.05, 0.03, 0.02, 0.01],
+            "flip_average": [False, True],
+        }
         res = tune_geometry(args.out / args.tune_ckpt, args.val, grid)
         log.info("chosen: %s", json.dumps({"geometry": res["geometry"], "val": res["val"]}))
         return 0

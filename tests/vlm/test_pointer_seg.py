@@ -386,3 +386,56 @@ def test_efficientnet_backbone_loads_the_packaged_imagenet_weights():
     assert float(model.encoder.geo.weight.detach().abs().sum()) == 0.0
     with torch.no_grad():
         assert model(torch.randn(1, 5, 32, 32)).shape == (1, ps.NUM_CLASSES, 32, 32)
+
+
+def test_fallback_threshold_finds_an_unsure_reference_only_when_asked():
+    rgb, depth, category, cam, pose, inst = _synthetic_room()
+    # The table's probability is low everywhere (~0.02 on its pixels): argmax never says table.
+    logits = 20.0 * np.eye(ps.NUM_CLASSES, dtype=np.float32)[category].transpose(2, 0, 1)
+    table = CATEGORY_ID["DiningTable"]
+    logits[table] = np.where(inst == 3, 16.1, 0.0)
+    logits[0] = np.where(inst == 3, 20.0, logits[0])
+    argmax = logits.argmax(0)
+    assert not (argmax == table).any()
+
+    class Unsure(ps.SegPointer):
+        def segment(self, rgb, depth, height):
+            return argmax, logits
+
+    ctx = PointerContext(seg=np.zeros(0), depth=depth, pose=pose, camera=cam, objects=())
+    area = GoalDescription("area", None, "in_front_of", "DiningTable", "the space in front of it")
+    assert Unsure(model=ps.SegNet(TINY))(rgb, area, context=ctx).status == "not_found"
+    # The second try stays off while the first threshold finds something: 0.05 > p ~ 0.02.
+    above = Unsure(model=ps.SegNet(TINY), geometry=ps.PointerGeometry(fallback_threshold=0.05))
+    assert above(rgb, area, context=ctx).status == "not_found"
+    second = Unsure(model=ps.SegNet(TINY), geometry=ps.PointerGeometry(fallback_threshold=0.01))
+    res = second(rgb, area, context=ctx)
+    assert res.ok
+    u, v = (int(c) for c in res.points_uv[0])
+    xyz, _ = ps.lift(depth, cam, pose)
+    found = ps.seen_from_mask(inst == 3, xyz, pose, "DiningTable", 3)
+    assert inst[v, u] == 0 and rel.area_mask(xyz[v, u, [0, 2]][None], found, "in_front_of", pose)[0]
+    # A chair the argmax does see is found on the first try, so the fallback changes nothing.
+    chair = GoalDescription("object", "Chair", "left_of", "DiningTable", "the chair left of it")
+    pts = [p(rgb, chair, context=ctx).points_uv for p in (Unsure(model=ps.SegNet(TINY)), above)]
+    np.testing.assert_array_equal(*pts)
+
+
+def test_flip_average_is_mirror_equivariant_and_reads_one_batch_of_two():
+    torch.manual_seed(0)
+    model = ps.SegNet(TINY).eval()
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 255, (32, 32, 3), dtype=np.uint8)
+    depth = rng.uniform(0.5, 4.0, (32, 32)).astype(np.float32)
+    height = rng.uniform(0.0, 1.5, (32, 32)).astype(np.float32)
+    plain = ps.SegPointer(model=model, calibration=None)
+    tta = ps.SegPointer(
+        model=model, geometry=ps.PointerGeometry(flip_average=True), calibration=None
+    )
+    a = tta.logits(rgb, depth, height)
+    mirrored = tta.logits(rgb[:, ::-1].copy(), depth[:, ::-1].copy(), height[:, ::-1].copy())
+    np.testing.assert_allclose(mirrored, a[:, :, ::-1], atol=1e-5)
+    p0 = plain.logits(rgb, depth, height)
+    p1 = plain.logits(rgb[:, ::-1].copy(), depth[:, ::-1].copy(), height[:, ::-1].copy())
+    np.testing.assert_allclose(a, 0.5 * (p0 + p1[:, :, ::-1]), atol=1e-5)
+    assert not np.allclose(a, p0, atol=1e-3)  # a random network is not mirror-symmetric
