@@ -73,6 +73,8 @@ BACKBONES = ("unet", "efficientnet-lite0")
 DEPTH_SCALE_M = 5.0
 HEIGHT_SCALE_M = 1.5
 FLOOR_MAX_M = 0.05
+AREA_POINTS = ("interior", "centroid", "region")
+AREA_CELL_M = 0.05
 
 
 def default_checkpoint_dir() -> Path:
@@ -450,6 +452,12 @@ class PointerGeometry:
       relaxed: the rules tried when no instance satisfies ``relation`` strictly.
       fallback_threshold: when no instance of a category is found with ``class_threshold``,
         its pixels are taken again at this probability (1.0: no second try).
+      area_point: how an area's pixel is chosen among its visible free-floor pixels:
+        ``"interior"`` the one farthest from the region's border; ``"centroid"`` the one nearest
+        the centroid of the region's visible floor, counted in 5 cm world cells (so near pixels
+        do not outweigh far ones); ``"region"`` the one nearest the centroid of the whole rule
+        region around the seen reference (seen or not), on a 5 cm world grid. The dataset's
+        goal point is the centroid of the area's reachable cells.
       flip_average: average the logits of the frame and of its mirror image (the mirrored
         logits mirrored back): one batch of two through the network, test-time augmentation.
     """
@@ -470,7 +478,26 @@ class PointerGeometry:
         max_pair_distance_m=5.0,
     )
     fallback_threshold: float = 1.0
+    area_point: str = "interior"
     flip_average: bool = False
+
+    def __post_init__(self) -> None:
+        if self.area_point not in AREA_POINTS:
+            raise ValueError(f"area_point must be one of {AREA_POINTS}, got {self.area_point!r}")
+
+
+def _region_centroid(ref, relation: str, pose, cfg: rel.RelationConfig) -> np.ndarray:
+    """``[2]`` world (x, z): the centroid of ``relation``'s whole area around ``ref`` (the
+    dataset's rule, :func:`spnav_jax.data.relations.area_mask`) on a world grid of
+    :data:`AREA_CELL_M` cells, seen or not, free or not."""
+    half = max(ref.half_extent_ego()) + cfg.area_clearance_m + cfg.area_max_m + cfg.area_span_m
+    ax = np.arange(-half, half + AREA_CELL_M / 2, AREA_CELL_M)
+    gx, gz = np.meshgrid(ref.centre_world[0] + ax, ref.centre_world[2] + ax, indexing="ij")
+    grid = np.stack([gx, gz], -1)
+    inside = rel.area_mask(grid, ref, relation, pose, cfg)
+    if not inside.any():
+        return np.array([ref.centre_world[0], ref.centre_world[2]], np.float64)
+    return grid[inside].mean(0)
 
 
 def _interior(mask: np.ndarray) -> np.ndarray:
@@ -672,11 +699,28 @@ class SegPointer:
         )
         if not area.any():
             return PointResult.failed("not_found"), None
-        dist = _interior(area)
-        v, u = np.unravel_index(int(np.argmax(dist)), dist.shape)
+        u, v = self._area_pixel(area, xyz, ref_obj, relation, pose)
         ev = self._evidence(logits, CATEGORY_ID[goal.reference], ref_mask, True, area=True)
         ev[1] = _log_share(int(area.sum()), area.shape)
         return self._result(u + 0.5, v + 0.5, area, ev), ev
+
+    def _area_pixel(self, area: np.ndarray, xyz: np.ndarray, ref, relation: str, pose):
+        """``(u, v)``: the pixel of ``area`` (``[H, W]`` bool, non-empty) the geometry's
+        ``area_point`` rule picks."""
+        mode = self.geometry.area_point
+        if mode == "interior":
+            dist = _interior(area)
+            v, u = np.unravel_index(int(np.argmax(dist)), dist.shape)
+            return int(u), int(v)
+        vv, uu = np.nonzero(area)
+        pts = xyz[vv, uu][:, [0, 2]].astype(np.float64)
+        if mode == "centroid":
+            cells = np.unique(np.floor(pts / AREA_CELL_M).astype(np.int64), axis=0)
+            centre = (cells.mean(0) + 0.5) * AREA_CELL_M
+        else:
+            centre = _region_centroid(ref, relation, pose, self.geometry.relation)
+        i = int(np.argmin(np.hypot(pts[:, 0] - centre[0], pts[:, 1] - centre[1])))
+        return int(uu[i]), int(vv[i])
 
     def _evidence(self, logits, cid: int, mask: np.ndarray, holds: bool, area: bool):
         """``[4]`` float64: logit of the class's mean probability over ``mask``, log of the

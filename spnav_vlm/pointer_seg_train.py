@@ -443,7 +443,9 @@ def tune_geometry(ckpt: Path, val: Path, grid: dict[str, list]) -> dict:
     """Choose :class:`~spnav_vlm.pointer_seg.PointerGeometry` scalars on the val split's QA
     pairs (every combination of ``grid``; ties keep the earlier one) and store the best in
     ``ckpt/config.json`` under ``"geometry"`` (with the table of all), which
-    :class:`~spnav_vlm.pointer_seg.SegPointer` then uses by default."""
+    :class:`~spnav_vlm.pointer_seg.SegPointer` then uses by default. Settings the checkpoint
+    already has outside ``grid`` (``area_point``, chosen on val episodes: the QA pairs cannot
+    tell where in an area a point lies) are kept and used while tuning."""
     import itertools
 
     from spnav_vlm.pointer_seg import PointerGeometry, load_checkpoint
@@ -453,8 +455,9 @@ def tune_geometry(ckpt: Path, val: Path, grid: dict[str, list]) -> dict:
     items = qa_items(val)
     memo: dict = {}
     table, best = [], None
+    kept = {k: v for k, v in doc.get("geometry", {}).items() if k not in grid}
     for combo in itertools.product(*grid.values()):
-        kw = dict(zip(grid, combo, strict=True))
+        kw = {**kept, **dict(zip(grid, combo, strict=True))}
         acc = qa_accuracy(_CachedLogits(model, PointerGeometry(**kw), memo), items, views)
         table.append({**kw, **acc})
         log.info("geometry %s: %s", kw, acc)

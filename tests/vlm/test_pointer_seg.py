@@ -439,3 +439,60 @@ def test_flip_average_is_mirror_equivariant_and_reads_one_batch_of_two():
     p1 = plain.logits(rgb[:, ::-1].copy(), depth[:, ::-1].copy(), height[:, ::-1].copy())
     np.testing.assert_allclose(a, 0.5 * (p0 + p1[:, :, ::-1]), atol=1e-5)
     assert not np.allclose(a, p0, atol=1e-3)  # a random network is not mirror-symmetric
+
+
+def test_area_point_rules_pick_a_visible_area_pixel_nearer_the_areas_centre():
+    rgb, depth, category, cam, pose, inst = _synthetic_room()
+    ctx = PointerContext(seg=np.zeros(0), depth=depth, pose=pose, camera=cam, objects=())
+    area = GoalDescription("area", None, "in_front_of", "DiningTable", "the space in front of it")
+    xyz, _ = ps.lift(depth, cam, pose)
+    table = ps.seen_from_mask(inst == 3, xyz, pose, "DiningTable", 3)
+    cfg = ps.PointerGeometry().relation
+    # The whole rule region's centroid, by brute force on a fine grid (the rule is a rectangle).
+    ax = np.arange(-5.0, 5.0, 0.01)
+    gx, gz = np.meshgrid(ax, ax, indexing="ij")
+    grid = np.stack([gx, gz], -1)
+    inside = rel.area_mask(grid, table, "in_front_of", pose, cfg)
+    centre = grid[inside].mean(0)
+    got = {}
+    for mode in ps.AREA_POINTS:
+        ptr = _GroundTruthSeg(category)
+        ptr.geometry = ps.PointerGeometry(area_point=mode)
+        res = ptr(rgb, area, context=ctx)
+        u, v = (int(c) for c in res.points_uv[0])
+        assert inst[v, u] == 0 and category[v, u] == 0
+        assert rel.area_mask(xyz[v, u, [0, 2]][None], table, "in_front_of", pose, cfg)[0]
+        got[mode] = np.hypot(*(xyz[v, u, [0, 2]] - centre))
+    np.testing.assert_allclose(
+        ps._region_centroid(table, "in_front_of", pose, cfg), centre, atol=0.03
+    )
+    # The most interior pixel of the image region is half a metre from the centroid: near
+    # floor covers more pixels, so the pixel-space interior leans towards the camera. The
+    # centre-seeking rules land within a few centimetres of the centroid's nearest pixels.
+    assert got["interior"] > 0.4
+    assert got["region"] < 0.15 and got["centroid"] < 0.2
+    with pytest.raises(ValueError, match="area_point"):
+        ps.PointerGeometry(area_point="middle")
+
+
+def test_tune_geometry_searches_the_grid_and_keeps_the_settings_outside_it(tmp_path, monkeypatch):
+    monkeypatch.setattr(pst, "_camera", lambda: Camera.default(32))
+    vv = _synthetic_views(2, 1)
+    monkeypatch.setattr(pst, "load_views", lambda root, size, keep_frames=False: vv)
+    item = {
+        "image": "img0",
+        "pose_x": 0.0,
+        "pose_z": 0.0,
+        "pose_theta": 0.0,
+        "kind": "object",
+        "goal_text": "the sofa",
+        "mask": np.ones((32, 32), bool),
+    }
+    monkeypatch.setattr(pst, "qa_items", lambda root, limit=None: [item])
+    ps.save_checkpoint(ps.SegNet(TINY), tmp_path, {"geometry": {"area_point": "region"}})
+    grid = {"min_pixels": [12, 40], "flip_average": [False, True]}
+    res = pst.tune_geometry(tmp_path, tmp_path, grid)
+    assert len(res["table"]) == 4 and all(r["area_point"] == "region" for r in res["table"])
+    geometry = ps.SegPointer(tmp_path).geometry
+    assert geometry.area_point == "region"
+    assert {k: getattr(geometry, k) for k in grid} == {k: res["geometry"][k] for k in grid}
