@@ -458,6 +458,10 @@ class PointerGeometry:
         do not outweigh far ones); ``"region"`` the one nearest the centroid of the whole rule
         region around the seen reference (seen or not), on a 5 cm world grid. The dataset's
         goal point is the centroid of the area's reachable cells.
+      area_margin_px: ``"centroid"`` and ``"region"`` choose among the area's pixels at least
+        this far (pixels of the frame) from the area's border in the image, or the most
+        interior ones where none is: a pixel on the border is where an estimated reference
+        and the true one disagree first.
       flip_average: average the logits of the frame and of its mirror image (the mirrored
         logits mirrored back): one batch of two through the network, test-time augmentation.
     """
@@ -479,11 +483,14 @@ class PointerGeometry:
     )
     fallback_threshold: float = 1.0
     area_point: str = "interior"
+    area_margin_px: float = 0.0
     flip_average: bool = False
 
     def __post_init__(self) -> None:
         if self.area_point not in AREA_POINTS:
             raise ValueError(f"area_point must be one of {AREA_POINTS}, got {self.area_point!r}")
+        if not (self.area_margin_px >= 0 and math.isfinite(self.area_margin_px)):
+            raise ValueError(f"area_margin_px must be finite and >= 0, got {self.area_margin_px}")
 
 
 def _region_centroid(ref, relation: str, pose, cfg: rel.RelationConfig) -> np.ndarray:
@@ -708,11 +715,11 @@ class SegPointer:
         """``(u, v)``: the pixel of ``area`` (``[H, W]`` bool, non-empty) the geometry's
         ``area_point`` rule picks."""
         mode = self.geometry.area_point
+        dist = _interior(area)
         if mode == "interior":
-            dist = _interior(area)
             v, u = np.unravel_index(int(np.argmax(dist)), dist.shape)
             return int(u), int(v)
-        vv, uu = np.nonzero(area)
+        vv, uu = np.nonzero(area & (dist >= min(self.geometry.area_margin_px, float(dist.max()))))
         pts = xyz[vv, uu][:, [0, 2]].astype(np.float64)
         if mode == "centroid":
             cells = np.unique(np.floor(pts / AREA_CELL_M).astype(np.int64), axis=0)

@@ -471,8 +471,19 @@ def test_area_point_rules_pick_a_visible_area_pixel_nearer_the_areas_centre():
     # centre-seeking rules land within a few centimetres of the centroid's nearest pixels.
     assert got["interior"] > 0.4
     assert got["region"] < 0.15 and got["centroid"] < 0.2
+    # A margin keeps the pick off the area's border; one wider than the area keeps the most
+    # interior pixels only (then the nearest of them to the centroid).
+    ptr = _GroundTruthSeg(category)
+    floor_area = (category == 0) & rel.area_mask(xyz[..., [0, 2]], table, "in_front_of", pose, cfg)
+    depth_inner = ps._interior(floor_area)
+    for margin in (3.0, 1000.0):
+        ptr.geometry = ps.PointerGeometry(area_point="region", area_margin_px=margin)
+        u, v = (int(c) for c in ptr(rgb, area, context=ctx).points_uv[0])
+        assert depth_inner[v, u] >= min(margin, depth_inner.max())
     with pytest.raises(ValueError, match="area_point"):
         ps.PointerGeometry(area_point="middle")
+    with pytest.raises(ValueError, match="area_margin_px"):
+        ps.PointerGeometry(area_margin_px=-1.0)
 
 
 def test_tune_geometry_searches_the_grid_and_keeps_the_settings_outside_it(tmp_path, monkeypatch):
