@@ -22,7 +22,6 @@ from __future__ import annotations
 import dataclasses
 import heapq
 import math
-from collections import deque
 from collections.abc import Sequence
 
 import numpy as np
@@ -197,23 +196,49 @@ def _neighbours(free: np.ndarray, r: int, c: int):
 
 
 def components(grid: NavGrid) -> np.ndarray:
-    """``[rows, cols]`` int32 component label per free point (-1 where not free)."""
-    free = grid.free
-    label = np.full(free.shape, -1, np.int32)
-    n = 0
-    for r0, c0 in zip(*np.nonzero(free), strict=True):
-        if label[r0, c0] >= 0:
-            continue
-        label[r0, c0] = n
-        queue = deque([(r0, c0)])
-        while queue:
-            r, c = queue.popleft()
-            for rr, cc, _ in _neighbours(free, r, c):
-                if label[rr, cc] < 0:
-                    label[rr, cc] = n
-                    queue.append((rr, cc))
-        n += 1
-    return label
+    """``[rows, cols]`` int32 component label per free point (-1 where not free).
+
+    Labels count from 0 in the raster order of each component's first point. A diagonal edge
+    needs both orthogonal neighbours free, so two points joined by one are also joined through
+    those neighbours: the graph's components are the free points' 4-connected components
+    (``scipy.ndimage.label``), with no per-point Python loop.
+    """
+    from scipy import ndimage
+
+    free = np.asarray(grid.free, bool)
+    lab, n = ndimage.label(free)
+    out = np.full(free.shape, -1, np.int32)
+    if n == 0:
+        return out
+    flat = lab.ravel()
+    ids, first = np.unique(flat, return_index=True)
+    keep = ids > 0
+    order = np.empty(n + 1, np.int32)
+    order[ids[keep][np.argsort(first[keep])]] = np.arange(n, dtype=np.int32)
+    out[free] = order[lab[free]]
+    return out
+
+
+def _graph(free: np.ndarray):
+    """The grid graph as a ``scipy.sparse`` CSR matrix over raster indices of ``free``
+    (8-connected, edge lengths in grid steps, no corner cutting), directed both ways."""
+    from scipy import sparse
+
+    rows, cols = free.shape
+    idx = np.arange(rows * cols).reshape(rows, cols)
+    src, dst, w = [], [], []
+    for dr, dc in _OFFSETS:
+        r0, r1 = max(0, -dr), rows - max(0, dr)
+        c0, c1 = max(0, -dc), cols - max(0, dc)
+        ok = free[r0:r1, c0:c1] & free[r0 + dr : r1 + dr, c0 + dc : c1 + dc]
+        if dr and dc:
+            ok &= free[r0 + dr : r1 + dr, c0:c1] & free[r0:r1, c0 + dc : c1 + dc]
+        src.append(idx[r0:r1, c0:c1][ok])
+        dst.append(idx[r0 + dr : r1 + dr, c0 + dc : c1 + dc][ok])
+        w.append(np.full(int(ok.sum()), math.sqrt(2.0) if dr and dc else 1.0))
+    n = rows * cols
+    src, dst, w = (np.concatenate(a) for a in (src, dst, w))
+    return sparse.csr_matrix((w, (src, dst)), shape=(n, n))
 
 
 def num_components(grid: NavGrid) -> int:
@@ -339,6 +364,10 @@ def distance_field(
     agent_radius_m: float = DEFAULT_AGENT_RADIUS_M,
 ) -> np.ndarray:
     """``[rows, cols]`` geodesic metres from every grid point to snap(goal) (inf: unreachable)."""
+    from scipy.sparse import csgraph
+
     grid = _as_grid(scene_or_grid, grid_m, agent_radius_m)
-    dist, _ = _dijkstra(grid.free, snap(grid, goal_xz), None)
-    return dist * grid.grid_m
+    free = np.asarray(grid.free, bool)
+    r, c = snap(grid, goal_xz)
+    dist = csgraph.dijkstra(_graph(free), indices=r * free.shape[1] + c)
+    return dist.reshape(free.shape) * grid.grid_m

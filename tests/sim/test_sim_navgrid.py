@@ -5,6 +5,8 @@ import math
 import networkx as nx
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from spnav_jax.sim import navgrid
 from spnav_jax.sim.houses import generate_scene
@@ -79,3 +81,36 @@ def test_geodesic_adds_snap_offsets_and_handles_disconnection():
     assert d == pytest.approx(0.5 + 0.1)
     with pytest.raises(ValueError, match="bounds"):
         navgrid.grid_from_boxes(boxes, (1.0, 0.0, 0.0, 1.0))
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    shape=st.tuples(st.integers(1, 14), st.integers(1, 14)),
+    p_free=st.floats(0.2, 0.9),
+)
+def test_components_and_distance_field_match_networkx_on_random_grids(seed, shape, p_free):
+    rng = np.random.default_rng(seed)
+    free = rng.random(shape) < p_free
+    grid = navgrid.NavGrid(origin=(0.0, 0.0), grid_m=0.25, free=free, agent_radius_m=0.2)
+    g = _nx_graph(grid)
+    label = navgrid.components(grid)
+    assert (label[~free] == -1).all()
+    comps = list(nx.connected_components(g))
+    assert navgrid.num_components(grid) == len(comps)
+    for comp in comps:  # one label per networkx component, a different one for each
+        assert len({int(label[p]) for p in comp}) == 1
+    assert len({int(label[next(iter(c))]) for c in comps}) == len(comps)
+    # Labels count from 0 in the raster order of each component's first point.
+    firsts = sorted(min(c) for c in comps)
+    assert [int(label[p]) for p in firsts] == list(range(len(comps)))
+    if not comps:
+        return
+    nodes = sorted(g.nodes)
+    goal = nodes[rng.integers(len(nodes))]
+    field = navgrid.distance_field(grid, grid.xz(*goal))
+    ref = nx.single_source_dijkstra_path_length(g, goal, weight="weight")
+    for r in range(shape[0]):
+        for c in range(shape[1]):
+            want = ref.get((r, c), math.inf)
+            assert field[r, c] == pytest.approx(want, abs=1e-9) or want == field[r, c] == math.inf
