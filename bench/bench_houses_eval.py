@@ -1,14 +1,16 @@
 """What the houses cost an evaluation step: the same runner on box houses and ProcTHOR-style houses.
 
-    python bench/bench_houses_eval.py [--episodes 128] [--batch 32] [--rounds 2] [--baseline REV]
+    python bench/bench_houses_eval.py [--episodes 128] [--scenes 8] [--batch 32] [--rounds 2]
+        [--baseline REV]
 
 For each house style (``spnav_jax.sim.houses.DEFAULT_STYLE`` set in a fresh process, so the
 generator and the runner build the same kind of house from the same scene seeds), a test split
-of ``--episodes`` episodes in 8 scenes is generated and SpNav (Map-to-Action, OraclePointer, the
-ground-truth goal description) runs it at ``--batch`` with continuous batching, once to compile
-every bucket and once timed. Styles alternate for ``--rounds`` rounds (the machine's speed
-drifts), and the table reports agent steps per second and the ProcTHOR-style / box-house cost
-per step (issue 13 item 6: at most 1.3x). Writes ``bench_houses_eval.json`` under ``--out``.
+of ``--episodes`` episodes in ``--scenes`` scenes is generated and SpNav (Map-to-Action,
+OraclePointer, the ground-truth goal description) runs it at ``--batch`` with continuous
+batching, once to compile every bucket and once timed. Styles alternate for ``--rounds``
+rounds (the machine's speed drifts), and the table reports agent steps per second and the
+ProcTHOR-style / box-house cost per step (issue 13 item 6: at most 1.3x). Writes
+``bench_houses_eval.json`` under ``--out``.
 
 ``--baseline REV`` adds a third run per round: box houses with the code of git revision REV
 (checked out in a temporary worktree, run in its own process with that tree first on the path),
@@ -32,7 +34,7 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 STYLES = ("boxes", "procthor")
 
 
-def one_style(style: str, episodes: int, batch: int) -> dict:
+def one_style(style: str, episodes: int, batch: int, scenes: int = 8) -> dict:
     """Generate and evaluate one style in this process (called in a child process)."""
     try:
         from spnav_jax.sim import houses
@@ -54,7 +56,7 @@ def one_style(style: str, episodes: int, batch: int) -> dict:
 
     tmp = Path(tempfile.mkdtemp(prefix=f"bench-houses-{style}-"))
     G.generate(
-        G.GenerationConfig(split="test", scenes=8, episodes=episodes, qa=0, seed=11),
+        G.GenerationConfig(split="test", scenes=scenes, episodes=episodes, qa=0, seed=11),
         tmp,
         workers=1,  # in this process: a spawned worker would build the default style
     )
@@ -90,6 +92,7 @@ def run_child(style: str, args, root: Path | None = None) -> dict:
         cwd = str(root)
     cmd = [sys.executable, str(script), "--one", style]
     cmd += ["--episodes", str(args.episodes), "--batch", str(args.batch)]
+    cmd += ["--scenes", str(args.scenes)]
     out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env, cwd=cwd).stdout
     row = json.loads(out.strip().splitlines()[-1])
     if root is not None and Path(row["code"]) != root.resolve():
@@ -101,13 +104,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=128)
     ap.add_argument("--batch", type=int, default=32)
+    ap.add_argument("--scenes", type=int, default=8, help="test scenes the episodes come from")
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--out", default="bench/figures")
     ap.add_argument("--baseline", metavar="REV", help="also time box houses at git revision REV")
     ap.add_argument("--one", choices=STYLES, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:
-        print(json.dumps(one_style(args.one, args.episodes, args.batch)))
+        print(json.dumps(one_style(args.one, args.episodes, args.batch, args.scenes)))
         return
     runs = [(style, style, None) for style in STYLES]
     base = None

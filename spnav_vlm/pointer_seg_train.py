@@ -444,8 +444,8 @@ def tune_geometry(ckpt: Path, val: Path, grid: dict[str, list]) -> dict:
     pairs (every combination of ``grid``; ties keep the earlier one) and store the best in
     ``ckpt/config.json`` under ``"geometry"`` (with the table of all), which
     :class:`~spnav_vlm.pointer_seg.SegPointer` then uses by default. Settings the checkpoint
-    already has outside ``grid`` (``area_point``, chosen on val episodes: the QA pairs cannot
-    tell where in an area a point lies) are kept and used while tuning."""
+    already has outside ``grid`` (``area_point``, ``area_margin_px``: chosen on val episodes,
+    the QA pairs cannot tell where in an area a point lies) are kept and used while tuning."""
     import itertools
 
     from spnav_vlm.pointer_seg import PointerGeometry, load_checkpoint
