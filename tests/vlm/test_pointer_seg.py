@@ -241,6 +241,19 @@ def _synthetic_views(n: int, seed: int) -> pst.Views:
     return pst.Views(names, x, y, rgb, depth)
 
 
+def _sofa_item() -> dict:
+    """One QA pair on a 32 x 32 synthetic view: "the sofa", every pixel on the target."""
+    return {
+        "image": "img0",
+        "pose_x": 0.0,
+        "pose_z": 0.0,
+        "pose_theta": 0.0,
+        "kind": "object",
+        "goal_text": "the sofa",
+        "mask": np.ones((32, 32), bool),
+    }
+
+
 def test_views_of_several_directories_join_and_refuse_repeated_images():
     a, b = _synthetic_views(3, 0), _synthetic_views(2, 1)
     b = pst.Views([f"b{n}" for n in b.names], b.x, b.y, {}, {})
@@ -257,15 +270,7 @@ def test_views_of_several_directories_join_and_refuse_repeated_images():
 def test_training_learns_and_resumes_to_the_same_weights(tmp_path, monkeypatch):
     monkeypatch.setattr(pst, "_camera", lambda: Camera.default(32))
     tv, vv = _synthetic_views(16, 0), _synthetic_views(4, 1)
-    item = {
-        "image": "img0",
-        "pose_x": 0.0,
-        "pose_z": 0.0,
-        "pose_theta": 0.0,
-        "kind": "object",
-        "goal_text": "the sofa",
-        "mask": np.ones((32, 32), bool),
-    }
+    item = _sofa_item()
     cfg = pst.TrainConfig(steps=6, batch=4, lr=5e-3, warmup=2, eval_every=3, seed=0, crop=16)
     straight = pst.train(tv, vv, [item], tmp_path / "a", TINY, cfg)
     assert [h["step"] for h in straight["history"]] == [3, 6]
@@ -490,15 +495,7 @@ def test_tune_geometry_searches_the_grid_and_keeps_the_settings_outside_it(tmp_p
     monkeypatch.setattr(pst, "_camera", lambda: Camera.default(32))
     vv = _synthetic_views(2, 1)
     monkeypatch.setattr(pst, "load_views", lambda root, size, keep_frames=False: vv)
-    item = {
-        "image": "img0",
-        "pose_x": 0.0,
-        "pose_z": 0.0,
-        "pose_theta": 0.0,
-        "kind": "object",
-        "goal_text": "the sofa",
-        "mask": np.ones((32, 32), bool),
-    }
+    item = _sofa_item()
     monkeypatch.setattr(pst, "qa_items", lambda root, limit=None: [item])
     ps.save_checkpoint(ps.SegNet(TINY), tmp_path, {"geometry": {"area_point": "region"}})
     grid = {"min_pixels": [12, 40], "flip_average": [False, True]}
