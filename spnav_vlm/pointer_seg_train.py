@@ -376,8 +376,35 @@ def train(
     return {"history": history, "best": best, "step": step}
 
 
-def plot_curve(metrics_json: Path, png: Path) -> None:
-    """Val QA pointing accuracy and pixel accuracy against steps, as a PNG."""
+def combine_stages(stage_dirs: list[str | Path]) -> dict:
+    """One history from several stages' ``DIR/metrics.json`` (each a warm restart of the last).
+
+    Steps are made cumulative; every row keeps its ``stage`` (1-based) and ``stage_step``.
+    Returns ``{"history": [...], "stages": [{"stage", "run", "steps", "minutes"}, ...]}``, the
+    checkpoint's ``metrics.json`` format.
+
+    Raises:
+      ValueError: no stage directories, or a stage with an empty history.
+    """
+    if not stage_dirs:
+        raise ValueError("combine_stages needs at least one stage directory")
+    hist, stages, offset = [], [], 0
+    for i, d in enumerate(stage_dirs, 1):
+        h = json.loads(Path(d, "metrics.json").read_text())["history"]
+        if not h:
+            raise ValueError(f"{d}/metrics.json has an empty history")
+        for r in h:
+            hist.append({**r, "stage": i, "stage_step": r["step"], "step": r["step"] + offset})
+        stages.append(
+            {"stage": i, "run": Path(d).name, "steps": h[-1]["step"], "minutes": h[-1]["minutes"]}
+        )
+        offset += h[-1]["step"]
+    return {"history": hist, "stages": stages}
+
+
+def plot_curve(metrics_json: Path, png: Path, reference: Path | None = None) -> None:
+    """Val QA pointing accuracy and mIoU against steps, as a PNG; with ``reference`` (another
+    ``metrics.json``) its val QA accuracy and mIoU are drawn behind, in grey."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -386,6 +413,18 @@ def plot_curve(metrics_json: Path, png: Path) -> None:
     hist = json.loads(Path(metrics_json).read_text())["history"]
     steps = [h["step"] for h in hist]
     fig, ax = plt.subplots(figsize=(6, 3.6))
+    if reference is not None:
+        ref = json.loads(Path(reference).read_text())["history"]
+        rs = [h["step"] for h in ref]
+        ax.plot(
+            rs,
+            [h["val_qa_accuracy"] for h in ref],
+            "o-",
+            color="0.65",
+            ms=3,
+            label=f"val QA accuracy, {Path(reference).parent.name}",
+        )
+        ax.plot(rs, [h["miou"] for h in ref], "s-", color="0.8", ms=2, label="  its mIoU")
     ax.plot(steps, [h["val_qa_accuracy"] for h in hist], "o-", label="val QA pointing accuracy")
     ax.plot(steps, [h.get("val_qa_accuracy_object") for h in hist], "--", label="  object")
     ax.plot(steps, [h.get("val_qa_accuracy_area") for h in hist], ":", label="  area")
@@ -400,6 +439,7 @@ def plot_curve(metrics_json: Path, png: Path) -> None:
     ax.set_title("seg-pointer training (val split)")
     fig.tight_layout()
     fig.savefig(png, dpi=110)
+    plt.close(fig)
 
 
 class _CachedLogits(SegPointer):
@@ -475,9 +515,9 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument(
-        "--train", type=Path, nargs="+", required=True, help="one or more split directories"
+        "--train", type=Path, nargs="+", default=None, help="one or more split directories"
     )
-    p.add_argument("--val", type=Path, required=True)
+    p.add_argument("--val", type=Path, default=None, help="the val split (training, --tune)")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--image-size", type=int, default=128)
     p.add_argument("--widths", type=int, nargs="+", default=list(SegNetConfig().widths))
@@ -496,6 +536,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--init", type=Path, default=None, help="start from this checkpoint's weights")
     p.add_argument("--plot", action="store_true", help="only plot OUT/metrics.json")
     p.add_argument(
+        "--combine",
+        type=Path,
+        nargs="+",
+        default=None,
+        help="only join these stage directories' histories into OUT/metrics.json and plot it",
+    )
+    p.add_argument(
+        "--reference", type=Path, default=None, help="a metrics.json drawn behind the plot"
+    )
+    p.add_argument(
         "--tune", action="store_true", help="only choose the geometry of OUT/CKPT on --val"
     )
     p.add_argument(
@@ -509,12 +559,21 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     torch.set_num_threads(args.threads)
-    if args.plot:
-        plot_curve(args.out / "metrics.json", args.out / "training_curve.png")
+    if args.combine:
+        args.out.mkdir(parents=True, exist_ok=True)
+        doc = combine_stages(args.combine)
+        tmp = args.out / "metrics.json.tmp"
+        tmp.write_text(json.dumps(doc, indent=2))
+        os.replace(tmp, args.out / "metrics.json")
+        log.info("stages: %s", json.dumps(doc["stages"]))
+    if args.plot or args.combine:
+        plot_curve(args.out / "metrics.json", args.out / "training_curve.png", args.reference)
         return 0
     if args.export_last:
         log.info("wrote %s", export_last(args.out))
         return 0
+    if args.val is None or (args.train is None and not args.tune):
+        p.error("--val is needed to tune, and --train and --val to train")
     if args.tune:
         grid = {
             "class_threshold": [1.0, 0.5, 0.25],

@@ -4,6 +4,7 @@ network and its checkpoints, resumable training, the registry, bad input."""
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -504,3 +505,37 @@ def test_tune_geometry_searches_the_grid_and_keeps_the_settings_outside_it(tmp_p
     geometry = ps.SegPointer(tmp_path).geometry
     assert geometry.area_point == "region"
     assert {k: getattr(geometry, k) for k in grid} == {k: res["geometry"][k] for k in grid}
+
+
+def test_combine_stages_makes_steps_cumulative_and_the_cli_plots_with_a_reference(tmp_path):
+    def stage(name, rows):
+        d = tmp_path / name
+        d.mkdir()
+        hist = [{"step": s, "minutes": m, "val_qa_accuracy": a, "miou": a / 2} for s, m, a in rows]
+        (d / "metrics.json").write_text(json.dumps({"history": hist}))
+        return d
+
+    a = stage("s1", [(100, 1.0, 0.2), (200, 2.5, 0.4)])
+    b = stage("s2", [(50, 0.5, 0.5), (150, 1.5, 0.6)])
+    doc = pst.combine_stages([a, b])
+    assert [h["step"] for h in doc["history"]] == [100, 200, 250, 350]
+    assert [(h["stage"], h["stage_step"]) for h in doc["history"]][2] == (2, 50)
+    assert doc["stages"] == [
+        {"stage": 1, "run": "s1", "steps": 200, "minutes": 2.5},
+        {"stage": 2, "run": "s2", "steps": 150, "minutes": 1.5},
+    ]
+    with pytest.raises(ValueError, match="empty history"):
+        pst.combine_stages([stage("s3", [])])
+    with pytest.raises(ValueError, match="at least one"):
+        pst.combine_stages([])
+    out = tmp_path / "all"
+    assert pst.main(["--out", str(out), "--combine", str(a), str(b)]) == 0
+    assert json.loads((out / "metrics.json").read_text()) == doc
+    ref = tmp_path / "ref"
+    assert (
+        pst.main(["--out", str(ref), "--combine", str(b), "--reference", str(out / "metrics.json")])
+        == 0
+    )
+    assert (ref / "training_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(SystemExit):
+        pst.main(["--out", str(tmp_path / "x"), "--steps", "1"])  # training needs --train / --val
