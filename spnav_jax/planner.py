@@ -133,10 +133,14 @@ class PlannerConfig:
       map: the MapConfig of the maps planned on.
       agent_radius_m: obstacles are dilated by ``ceil(agent_radius_m / resolution)`` cells
         (0.15 m: see the module docstring for why not the sim's 0.18 m).
-      stop_radius_m: Done within this Euclidean distance of the goal point.
+      stop_radius_m: Done within this Euclidean distance of the goal point (0.25 m, one
+        step: chosen on val for the default agent, whose pointed goal points are off by its
+        pointing errors, docs/tuning.md section 3; 0.75 m before, chosen on the oracle's exact
+        goal points, where 0.5 and 0.75 tied).
       snapped_stop_radius_m: the same for a goal inside an obstacle (a pointed object: its
         surface point is nearer than the centre the success radius is measured from); the
         agent otherwise stops at the snapped goal's nearest reachable cell (REACHED_NEAREST).
+        0.3 m, chosen on val with the stop radius (0.5 before).
       step_m, turn_deg: the MoveAhead step and the Rotate angle of the environment.
       forward_tolerance_deg: |relative angle| below this moves ahead (eq. 8).
       snap_radius_m: a goal inside an obstacle is snapped to free cells within this distance.
@@ -159,7 +163,7 @@ class PlannerConfig:
 
     map: mapping.MapConfig = mapping.MapConfig()
     agent_radius_m: float = 0.15
-    stop_radius_m: float = 0.75
+    stop_radius_m: float = 0.25
     step_m: float = 0.25
     turn_deg: float = 30.0
     forward_tolerance_deg: float = 15.0
@@ -169,7 +173,7 @@ class PlannerConfig:
     progress_m: float = 0.1
     stall_radius_m: float = 0.95
     fallback_radius_m: float | None = 0.05
-    snapped_stop_radius_m: float = 0.5
+    snapped_stop_radius_m: float = 0.3
     collision_length_m: float = 0.25
     collision_half_width_m: float = 0.18
     moved_epsilon_m: float = 0.02

@@ -464,6 +464,14 @@ class PointerGeometry:
         and the true one disagree first.
       flip_average: average the logits of the frame and of its mirror image (the mirrored
         logits mirrored back): one batch of two through the network, test-time augmentation.
+      ring_margin_px: the "near" ring's pixel (None: by ``area_point``, as the sides'): the
+        area pixel nearest the ring's centre, i.e. the seen reference's centre, at least this
+        far (frame pixels) from the area's border in the image. The ring's goal point, the
+        centroid of its reachable cells, lies near the reference, while the ring's visible floor
+        is its near side.
+      comparison_fallback: "the closer / farther X" names two or more instances of X; when
+        the argmax shows one, the others are looked for among the pixels outside it whose
+        probability reaches ``fallback_threshold``, and the comparison runs over all of them.
     """
 
     min_pixels: int = 12
@@ -482,6 +490,8 @@ class PointerGeometry:
         max_pair_distance_m=5.0,
     )
     fallback_threshold: float = 1.0
+    comparison_fallback: bool = False
+    ring_margin_px: float | None = None
     area_point: str = "interior"
     area_margin_px: float = 0.0
     flip_average: bool = False
@@ -489,8 +499,10 @@ class PointerGeometry:
     def __post_init__(self) -> None:
         if self.area_point not in AREA_POINTS:
             raise ValueError(f"area_point must be one of {AREA_POINTS}, got {self.area_point!r}")
-        if not (self.area_margin_px >= 0 and math.isfinite(self.area_margin_px)):
-            raise ValueError(f"area_margin_px must be finite and >= 0, got {self.area_margin_px}")
+        for name in ("area_margin_px", "ring_margin_px"):
+            v = getattr(self, name)
+            if v is not None and not (v >= 0 and math.isfinite(v)):
+                raise ValueError(f"{name} must be finite and >= 0, got {v}")
 
 
 def _region_centroid(ref, relation: str, pose, cfg: rel.RelationConfig) -> np.ndarray:
@@ -613,18 +625,33 @@ class SegPointer:
             mask = mask | upsample_labels(p, cat.shape)
         return mask
 
-    def _objects(self, cat, depth, xyz, valid, pose, object_type, base_id, logits=None, memo=None):
+    def _objects(
+        self, cat, depth, xyz, valid, pose, object_type, base_id, logits=None, memo=None, tau=None,
+        exclude=None,
+    ):  # fmt: skip
+        """``[(SeenObject, mask[H, W])]``: the instances of ``object_type`` (largest first), at
+        ``tau`` (default: the geometry's ``class_threshold``, then its ``fallback_threshold``
+        when none is found), outside ``exclude`` (``[H, W]`` bool) when given."""
         g = self.geometry
         h, w = cat.shape
         cid = CATEGORY_ID.get(object_type)
         if cid is None:
             return []
         min_px = max(3, int(round(g.min_pixels * h * w / 65536)))
-        mask = cat == cid if logits is None else self._class_mask(cat, logits, cid, memo)
-        comps = instances(mask & valid, depth, min_px)
-        if not comps and logits is not None and g.fallback_threshold < g.class_threshold:
+        keep = valid if exclude is None else valid & ~exclude
+        if logits is None:
+            mask = cat == cid
+        else:
+            mask = self._class_mask(cat, logits, cid, memo, tau)
+        comps = instances(mask & keep, depth, min_px)
+        if (
+            not comps
+            and tau is None
+            and logits is not None
+            and g.fallback_threshold < g.class_threshold
+        ):
             mask = self._class_mask(cat, logits, cid, memo, g.fallback_threshold)
-            comps = instances(mask & valid, depth, min_px)
+            comps = instances(mask & keep, depth, min_px)
         return [
             (seen_from_mask(m, xyz, pose, object_type, base_id + i), m) for i, m in enumerate(comps)
         ]
@@ -681,6 +708,17 @@ class SegPointer:
             if goal.target is None:
                 return PointResult.failed("not_found"), None
             cands = self._objects(cat, depth, xyz, valid, pose, goal.target, 1, logits, memo)
+            g = self.geometry
+            if (
+                g.comparison_fallback
+                and goal.relation in ("closer", "farther")
+                and len(cands) == 1
+                and g.fallback_threshold < g.class_threshold
+            ):
+                cands += self._objects(
+                    cat, depth, xyz, valid, pose, goal.target, 2, logits, memo,
+                    tau=g.fallback_threshold, exclude=cands[0][1],
+                )  # fmt: skip
             refs = []
             if goal.reference is not None and goal.relation not in (None, "closer", "farther"):
                 refs = self._objects(
@@ -714,12 +752,15 @@ class SegPointer:
     def _area_pixel(self, area: np.ndarray, xyz: np.ndarray, ref, relation: str, pose):
         """``(u, v)``: the pixel of ``area`` (``[H, W]`` bool, non-empty) the geometry's
         ``area_point`` rule picks."""
-        mode = self.geometry.area_point
+        g = self.geometry
+        mode, margin = g.area_point, g.area_margin_px
+        if relation == "near" and g.ring_margin_px is not None:
+            mode, margin = "region", g.ring_margin_px
         dist = _interior(area)
         if mode == "interior":
             v, u = np.unravel_index(int(np.argmax(dist)), dist.shape)
             return int(u), int(v)
-        vv, uu = np.nonzero(area & (dist >= min(self.geometry.area_margin_px, float(dist.max()))))
+        vv, uu = np.nonzero(area & (dist >= min(margin, float(dist.max()))))
         pts = xyz[vv, uu][:, [0, 2]].astype(np.float64)
         if mode == "centroid":
             cells = np.unique(np.floor(pts / AREA_CELL_M).astype(np.int64), axis=0)

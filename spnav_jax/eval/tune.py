@@ -3,10 +3,17 @@
     python -m spnav_jax.eval.tune --data runs/val --out runs/tune \\
         --grid stop_radius_m=0.5,0.75 --grid agent_radius_m=0.15,0.2 --track clean --track noisy
 
-Every combination of the ``--grid`` values (``PlannerConfig`` fields, and the map's
-``occupied_threshold`` / ``fusion`` on ``RunConfig``; the rest keep their defaults) drives
-Map-to-Action to the OraclePointer's goal points, so the navigator alone is measured, on every
-``--track``. The chosen combination has the highest SR averaged over the
+Every combination of the ``--grid`` values (``PlannerConfig`` fields, the map's
+``occupied_threshold`` / ``fusion`` on ``RunConfig``, and ``pointer.NAME`` for a field of a
+model pointer's ``geometry``; the rest keep their defaults) drives Map-to-Action on every
+``--track``. By default it drives to the OraclePointer's goal points, so the navigator alone is
+measured; ``--pointer seg-pointer`` (with ``--reasoner``, default rule) tunes the constants for
+the agent that sees for itself, whose goal points are off by the pointer's errors:
+
+    python -m spnav_jax.eval.tune --data runs/val --out runs/tune-seg --pointer seg-pointer \\
+        --grid stop_radius_m=0.4,0.75 --grid pointer.area_point=centroid,region
+
+The The chosen combination has the highest SR averaged over the
 tracks; SR within ``--tie`` of the best is a tie, broken by the averaged SPL, then by the
 fewest changes from the defaults. Writes ``tune.json`` (every row, the rule, the choice) and
 ``tune.md`` (the table) to ``--out``; a finished combination is kept in ``rows/`` and skipped
@@ -16,6 +23,7 @@ on a rerun, so a stopped search resumes.
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import hashlib
 import itertools
@@ -41,15 +49,19 @@ _PLANNER_FIELDS = {
 RUN_FIELDS = ("occupied_threshold", "fusion")
 _RUN_FIELDS = {f.name: f for f in dataclasses.fields(runner.RunConfig) if f.name in RUN_FIELDS}
 _FIELDS = _PLANNER_FIELDS | _RUN_FIELDS
+# A grid name "pointer.X" sets field X of the pointer's ``geometry`` (a dataclass).
+POINTER_PREFIX = "pointer."
 
 
-def parse_grid(specs: Sequence[str]) -> dict[str, tuple[Any, ...]]:
+def parse_grid(specs: Sequence[str], pointer_geometry: Any = None) -> dict[str, tuple[Any, ...]]:
     """``["stop_radius_m=0.5,0.75", ...]`` -> ``{"stop_radius_m": (0.5, 0.75), ...}``.
 
-    A name is a ``PlannerConfig`` field or one of :data:`RUN_FIELDS` (the map's constants, on
-    ``RunConfig``). Values are cast to the type of the field's default (ints stay ints,
-    booleans read true / false); an unknown field, a repeated field or a value that does not
-    parse raises ValueError naming it.
+    A name is a ``PlannerConfig`` field, one of :data:`RUN_FIELDS` (the map's constants, on
+    ``RunConfig``) or ``pointer.FIELD``, a field of ``pointer_geometry`` (the tuned pointer's
+    ``geometry`` dataclass, e.g. the seg-pointer's ``PointerGeometry``). Values are cast to the
+    type of the field's default (ints stay ints, booleans read true / false); an unknown field,
+    a repeated field or a value that does not parse (or that the geometry rejects) raises
+    ValueError naming it.
     """
     grid: dict[str, tuple[Any, ...]] = {}
     for spec in specs:
@@ -57,18 +69,48 @@ def parse_grid(specs: Sequence[str]) -> dict[str, tuple[Any, ...]]:
         name = name.strip()
         if not sep or not values.strip():
             raise ValueError(f"--grid {spec!r}: expected NAME=V1,V2,...")
-        if name not in _FIELDS:
-            raise ValueError(
-                f"--grid {spec!r}: {name!r} is not a PlannerConfig field or one of {RUN_FIELDS}"
-            )
         if name in grid:
             raise ValueError(f"--grid {spec!r}: {name!r} given twice")
-        grid[name] = tuple(_cast(name, v.strip()) for v in values.split(","))
+        if name.startswith(POINTER_PREFIX):
+            default = _pointer_default(name, spec, pointer_geometry)
+        elif name in _FIELDS:
+            default = _FIELDS[name].default
+        else:
+            raise ValueError(
+                f"--grid {spec!r}: {name!r} is not a PlannerConfig field, one of {RUN_FIELDS} "
+                f"or {POINTER_PREFIX}FIELD"
+            )
+        grid[name] = tuple(_cast(name, default, v.strip()) for v in values.split(","))
+        if name.startswith(POINTER_PREFIX):
+            for v in grid[name]:
+                try:  # the geometry's own checks, before anything runs
+                    dataclasses.replace(pointer_geometry, **{name[len(POINTER_PREFIX) :]: v})
+                except (ValueError, TypeError) as e:
+                    raise ValueError(f"--grid {spec!r}: {e}") from None
     return grid
 
 
-def _cast(name: str, text: str) -> Any:
-    default = _FIELDS[name].default
+def _pointer_default(name: str, spec: str, geometry: Any) -> Any:
+    """The pointer's own value of ``pointer.FIELD`` (a checkpoint's choice, not the class's)."""
+    key = name[len(POINTER_PREFIX) :]
+    if geometry is None or not dataclasses.is_dataclass(geometry):
+        raise ValueError(f"--grid {spec!r}: the pointer has no geometry dataclass to set")
+    known = [f.name for f in dataclasses.fields(geometry)]
+    if key not in known:
+        raise ValueError(
+            f"--grid {spec!r}: the pointer's geometry has no field {key!r}; "
+            f"known: {', '.join(known)}"
+        )
+    return getattr(geometry, key)
+
+
+def _default(name: str, geometry: Any = None) -> Any:
+    if name.startswith(POINTER_PREFIX):
+        return getattr(geometry, name[len(POINTER_PREFIX) :])
+    return _FIELDS[name].default
+
+
+def _cast(name: str, default: Any, text: str) -> Any:
     try:
         if isinstance(default, bool):
             if text.lower() not in ("true", "false"):
@@ -92,25 +134,44 @@ def combinations(grid: Mapping[str, Sequence[Any]]) -> list[dict[str, Any]]:
     return [dict(zip(names, values, strict=True)) for values in itertools.product(*grid.values())]
 
 
-def _changes(combo: Mapping[str, Any]) -> int:
-    return sum(v != _FIELDS[k].default for k, v in combo.items())
+def _changes(combo: Mapping[str, Any], geometry: Any = None) -> int:
+    return sum(v != _default(k, geometry) for k, v in combo.items())
 
 
-def choose(rows: Sequence[Mapping[str, Any]], tie: float) -> Mapping[str, Any]:
+def choose(
+    rows: Sequence[Mapping[str, Any]], tie: float, pointer_geometry: Any = None
+) -> Mapping[str, Any]:
     """The chosen row: highest ``sr`` (track mean); SR within ``tie`` of it -> highest ``spl``,
-    then the fewest changes from the defaults."""
+    then the fewest changes from the defaults (a ``pointer.FIELD``'s default is
+    ``pointer_geometry``'s value)."""
     if not rows:
         raise ValueError("no rows to choose from")
     best = max(r["sr"] for r in rows)
     close = [r for r in rows if r["sr"] >= best - tie]
-    return max(close, key=lambda r: (r["spl"], -_changes(r["constants"])))
+    return max(close, key=lambda r: (r["spl"], -_changes(r["constants"], pointer_geometry)))
 
 
 def _row_id(
-    combo: Mapping[str, Any], tracks: Sequence[str], n: int, data: str, config: runner.RunConfig
+    combo: Mapping[str, Any],
+    tracks: Sequence[str],
+    n: int,
+    data: str,
+    config: runner.RunConfig,
+    agent: str = "",
 ) -> str:
-    key = json.dumps([sorted(combo.items()), list(tracks), n, os.path.abspath(data), repr(config)])
-    return hashlib.sha256(key.encode()).hexdigest()[:16]
+    key = [sorted(combo.items()), list(tracks), n, os.path.abspath(data), repr(config)]
+    if agent:  # the OraclePointer's rows keep the ids they had before pointers were selectable
+        key.append(agent)
+    return hashlib.sha256(json.dumps(key).encode()).hexdigest()[:16]
+
+
+def _with_geometry(pointer: Any, changes: Mapping[str, Any]) -> Any:
+    """A shallow copy of ``pointer`` whose ``geometry`` has ``changes`` (the original is kept)."""
+    if not changes:
+        return pointer
+    out = copy.copy(pointer)
+    out.geometry = dataclasses.replace(pointer.geometry, **changes)
+    return out
 
 
 def _evaluate(
@@ -119,21 +180,40 @@ def _evaluate(
     track: str,
     base: runner.RunConfig,
     on_episode: Callable[[int], None] | None,
+    pointer: Any = None,
+    reasoner: Any = None,
 ) -> dict[str, Any]:
     batch = min(base.batch_size, len(episodes))
     run_kw = {k: v for k, v in combo.items() if k in _RUN_FIELDS}
     plan_kw = {k: v for k, v in combo.items() if k in _PLANNER_FIELDS}
+    geo_kw = {k[len(POINTER_PREFIX) :]: v for k, v in combo.items() if k.startswith(POINTER_PREFIX)}
     config = dataclasses.replace(base, batch_size=batch, track=track, **run_kw)
     nav = MapToAction(planner=planner_lib.PlannerConfig(map=runner.map_config(config), **plan_kw))
-    # The OraclePointer reads the episode's goal, not the goal description: no reasoner needed.
-    spec = agents.AgentSpec("Map-to-Action (tuning)", navigator=nav, use_reasoner=False)
+    if pointer is None:
+        if geo_kw:
+            raise ValueError(f"pointer.* constants {sorted(geo_kw)} need a model pointer")
+        # The OraclePointer reads the episode's goal, not the goal description: no reasoner.
+        spec = agents.AgentSpec("Map-to-Action (tuning)", navigator=nav, use_reasoner=False)
+        pointer = pointers.OraclePointer()
+    else:
+        spec = agents.AgentSpec("SpNav (tuning)", navigator=nav, use_reasoner=reasoner is not None)
+        pointer = _with_geometry(pointer, geo_kw)
     results = runner.run_episodes(
-        episodes, spec, pointer=pointers.OraclePointer(), config=config, on_episode=on_episode
+        episodes, spec, reasoner=reasoner, pointer=pointer, config=config, on_episode=on_episode
     )
-    avg = metrics.aggregate_by_task([r.metrics for r in results])["Average"]
+    by_task = metrics.aggregate_by_task([r.metrics for r in results])
+    avg = by_task["Average"]
     successes = sum(bool(r.metrics.success) for r in results)
     lo, hi = metrics.wilson_interval(successes, len(results))
-    return {"sr": avg.sr, "spl": avg.spl, "ne": avg.ne, "n": len(results), "ci": [lo, hi]}
+    tasks = {t: {"sr": by_task[t].sr, "spl": by_task[t].spl} for t in metrics.TASKS}
+    return {
+        "sr": avg.sr,
+        "spl": avg.spl,
+        "ne": avg.ne,
+        "n": len(results),
+        "ci": [lo, hi],
+        "tasks": tasks,
+    }
 
 
 def tune(
@@ -146,11 +226,17 @@ def tune(
     config: runner.RunConfig | None = None,
     tie: float = 0.01,
     progress: Callable[[str, int], Callable[[int], None] | None] | None = None,
+    pointer: Any = None,
+    reasoner: Any = None,
+    agent: str = "",
 ) -> dict[str, Any]:
     """Run the grid (resuming from ``out/rows``) and write ``tune.json`` / ``tune.md``.
 
     ``config`` is the run configuration of every cell (default ``RunConfig()``; its ``track``
     is replaced by each of ``tracks``; map, camera, step cap, seed and batch as given).
+    ``pointer`` (default: the OraclePointer, ground truth) and ``reasoner`` (None: the pointer
+    gets the raw instruction) make the agent tuned; ``agent`` names them in the row ids and the
+    report (give one whenever ``pointer`` is given).
 
     Returns the ``tune.json`` document: ``rows`` (constants, per-track sr / spl / ne / n / ci,
     the track means ``sr`` / ``spl``), ``chosen`` (one of the rows), ``defaults`` and ``rule``.
@@ -162,14 +248,15 @@ def tune(
     rows_dir.mkdir(parents=True, exist_ok=True)
     rows = []
     for combo in combinations(grid):
-        path = rows_dir / f"{_row_id(combo, tracks, len(episodes), data, config)}.json"
+        rid = _row_id(combo, tracks, len(episodes), data, config, agent)
+        path = rows_dir / f"{rid}.json"
         if path.exists():
             row = json.loads(path.read_text())
         else:
             per_track = {}
             for track in tracks:
                 bar = progress(f"{combo} {track}", len(episodes)) if progress else None
-                per_track[track] = _evaluate(episodes, combo, track, config, bar)
+                per_track[track] = _evaluate(episodes, combo, track, config, bar, pointer, reasoner)
             row = {
                 "constants": dict(combo),
                 "tracks": per_track,
@@ -181,13 +268,15 @@ def tune(
             tmp.replace(path)
         log.info("%s: SR %.3f SPL %.3f", combo, row["sr"], row["spl"])
         rows.append(row)
-    chosen = choose(rows, tie)
+    geometry = getattr(pointer, "geometry", None)
+    chosen = choose(rows, tie, geometry)
     doc = {
         "data": data,
+        "agent": agent or "Map-to-Action on the OraclePointer's goal points",
         "episodes": len(episodes),
         "tracks": list(tracks),
         "grid": {k: list(v) for k, v in grid.items()},
-        "defaults": {k: _FIELDS[k].default for k in grid},
+        "defaults": {k: _default(k, geometry) for k in grid},
         "rule": f"highest track-mean SR; within {tie:.3f} of it: highest SPL, then the fewest "
         "changes from the defaults",
         "rows": rows,
@@ -223,7 +312,8 @@ def markdown(doc: Mapping[str, Any]) -> str:
     n = doc["episodes"]
     lines += [
         "",
-        f"N = {n} val episodes per cell, Map-to-Action on the OraclePointer's goal points. "
+        f"N = {n} val episodes per cell, "
+        f"{doc.get('agent', 'Map-to-Action on the OraclePointer' + chr(39) + 's goal points')}. "
         f"Rule: {doc['rule']}. Chosen: {doc['chosen']['constants']} "
         f"(defaults before: {doc['defaults']}).",
     ]
@@ -244,6 +334,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--tie", type=float, default=0.01, help="SR difference counted as a tie")
     p.add_argument("--allow-test", action="store_true", help="tune on a non-val split (don't)")
+    p.add_argument(
+        "--pointer",
+        default="oracle",
+        help="the agent's pointer (default oracle: the navigator alone; seg-pointer: the "
+        "default agent, whose geometry fields the grid may set as pointer.FIELD)",
+    )
+    p.add_argument("--reasoner", default="rule", help="the reasoner of a non-oracle pointer")
     return p
 
 
@@ -252,8 +349,19 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     from spnav_jax.data.io import DatasetError, load_episodes, read_manifest
 
+    pointer = reasoner = None
+    agent = ""
+    if args.pointer != "oracle":
+        from spnav_jax import cli
+
+        try:
+            pointer = cli.make_pointer(args.pointer)
+            reasoner = cli.make_reasoner(args.reasoner)
+        except cli.CLIError as e:
+            ap.error(str(e))
+        agent = f"SpNav ({args.reasoner} + {args.pointer}) with Map-to-Action"
     try:
-        grid = parse_grid(args.grid)
+        grid = parse_grid(args.grid, getattr(pointer, "geometry", None))
     except ValueError as e:
         ap.error(str(e))
     if not grid:
@@ -291,6 +399,9 @@ def main(argv: list[str] | None = None) -> int:
         config=runner.RunConfig(batch_size=args.batch, seed=args.seed),
         tie=args.tie,
         progress=progress,
+        pointer=pointer,
+        reasoner=reasoner,
+        agent=agent,
     )
     for b in bars:
         b.close()

@@ -5,6 +5,8 @@ import json
 
 import pytest
 
+from spnav_jax import planner as planner_lib
+from spnav_jax.core.goals import PointResult
 from spnav_jax.eval import agents, metrics, pointers, runner, tune
 
 
@@ -35,7 +37,7 @@ def test_the_map_threshold_goes_to_the_run_and_the_radius_to_the_planner(
     assert tune.parse_grid(["occupied_threshold=0,0.9"]) == {"occupied_threshold": (0.0, 0.9)}
     seen, run = {}, runner.run_episodes
 
-    def spy(episodes, spec, pointer=None, config=None, on_episode=None):
+    def spy(episodes, spec, reasoner=None, pointer=None, config=None, on_episode=None):
         seen["threshold"] = runner.map_config(config).occupied_threshold
         seen["planner"] = spec.navigator.planner
         return run(episodes[:1], spec, pointer=pointer, config=config)
@@ -69,8 +71,9 @@ def test_choose_breaks_sr_ties_by_spl_then_by_fewest_changes():
     far = _row(0.80, 0.95, stop_radius_m=0.4)
     assert tune.choose([best_sr, tied_better_spl, far], tie=0.01) is tied_better_spl
     assert tune.choose([best_sr, tied_better_spl, far], tie=0.0) is best_sr
-    default = _row(0.9, 0.8, stop_radius_m=0.75)  # PlannerConfig's default
-    changed = _row(0.9, 0.8, stop_radius_m=0.5)
+    default_radius = planner_lib.PlannerConfig().stop_radius_m
+    default = _row(0.9, 0.8, stop_radius_m=default_radius)
+    changed = _row(0.9, 0.8, stop_radius_m=default_radius + 0.25)
     assert tune.choose([changed, default], tie=0.01) is default
     with pytest.raises(ValueError):
         tune.choose([], tie=0.01)
@@ -79,9 +82,10 @@ def test_choose_breaks_sr_ties_by_spl_then_by_fewest_changes():
 def test_a_default_cell_equals_the_runner_and_a_rerun_resumes(
     tiny_episodes, small_run, tmp_path, monkeypatch
 ):
-    grid = {"stop_radius_m": (0.75, 0.5)}  # 0.75 is the default: the plain Map-to-Action
+    default_radius = planner_lib.PlannerConfig().stop_radius_m  # the plain Map-to-Action
+    grid = {"stop_radius_m": (default_radius, 0.5)}
     doc = tune.tune(tiny_episodes, grid, ["clean"], tmp_path, data="tiny", config=small_run)
-    assert [r["constants"]["stop_radius_m"] for r in doc["rows"]] == [0.75, 0.5]
+    assert [r["constants"]["stop_radius_m"] for r in doc["rows"]] == [default_radius, 0.5]
     assert doc["chosen"] in doc["rows"]
     # The reference: the runner's own Map-to-Action agent on the same episodes and config.
     plain = dataclasses.replace(agents.AGENTS["map-to-action"], use_reasoner=False)
@@ -118,3 +122,92 @@ def test_main_refuses_a_test_split(tiny_episodes, tmp_path, capsys):
     assert "'test' split: tune on val" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         tune.main(["--data", str(data), "--out", str(tmp_path / "o")])  # no --grid
+
+
+@dataclasses.dataclass(frozen=True)
+class _Geometry:
+    """A model pointer's non-learned settings, as the seg-pointer's PointerGeometry."""
+
+    give_up: bool = True
+    margin: float = 0.0
+
+    def __post_init__(self):
+        if self.margin < 0:
+            raise ValueError(f"margin must be >= 0, got {self.margin}")
+
+
+class _GeometryPointer:
+    """The OraclePointer behind a geometry switch: ``give_up`` fails every pointing."""
+
+    needs_context = True
+
+    def __init__(self):
+        self.geometry = _Geometry()
+        self.oracle = pointers.OraclePointer()
+
+    def __call__(self, rgb, goal, *, context=None):
+        if self.geometry.give_up:
+            return PointResult.failed("not_found")
+        return self.oracle(rgb, goal, context=context)
+
+
+def test_a_pointer_grid_sets_the_pointers_geometry_on_a_copy(tiny_episodes, small_run, tmp_path):
+    pointer = _GeometryPointer()
+    grid = tune.parse_grid(["pointer.give_up=true,false"], pointer.geometry)
+    assert grid == {"pointer.give_up": (True, False)}
+    doc = tune.tune(
+        tiny_episodes, grid, ["clean"], tmp_path, data="tiny", config=small_run,
+        pointer=pointer, agent="fake pointer",
+    )  # fmt: skip
+    gave_up, pointed = (r["tracks"]["clean"]["sr"] for r in doc["rows"])
+    assert gave_up == 0.0 and pointed > 0.0  # the switch reached the pointer
+    assert set(doc["rows"][1]["tracks"]["clean"]["tasks"]) == {"SpON", "SpAN"}
+    assert doc["chosen"]["constants"] == {"pointer.give_up": False}
+    assert pointer.geometry.give_up  # the caller's pointer is not changed
+    assert doc["defaults"] == {"pointer.give_up": True} and doc["agent"] == "fake pointer"
+    assert "fake pointer" in (tmp_path / "tune.md").read_text()
+    # The same cells under another agent are other rows, not a resume of these.
+    rows = sorted(p.name for p in (tmp_path / "rows").iterdir())
+    tune.tune(
+        tiny_episodes, {"pointer.give_up": (True,)}, ["clean"], tmp_path, data="tiny",
+        config=small_run, pointer=pointer, agent="another pointer",
+    )  # fmt: skip
+    assert len(list((tmp_path / "rows").iterdir())) == len(rows) + 1
+
+
+def test_choose_counts_a_pointer_field_default_as_the_pointers_own_value():
+    geometry = _Geometry(margin=12.0)  # a checkpoint's choice, not the class default 0
+    own = _row(0.9, 0.8, **{"pointer.margin": 12.0})
+    other = _row(0.9, 0.8, **{"pointer.margin": 0.0})
+    assert tune.choose([other, own], tie=0.01, pointer_geometry=geometry) is own
+
+
+@pytest.mark.parametrize(
+    "spec, geometry, match",
+    [
+        ("pointer.margin=1", None, "no geometry dataclass"),
+        ("pointer.width=1", _Geometry(), "no field 'width'; known: give_up, margin"),
+        ("pointer.margin=-1", _Geometry(), "margin must be >= 0, got -1.0"),
+        ("pointer.give_up=maybe", _Geometry(), "cannot read 'maybe' as bool"),
+    ],
+)
+def test_a_bad_pointer_grid_names_the_value(spec, geometry, match):
+    with pytest.raises(ValueError, match=match):
+        tune.parse_grid([spec], geometry)
+
+
+def test_a_pointer_field_needs_a_model_pointer(tiny_episodes, small_run):
+    with pytest.raises(ValueError, match="need a model pointer"):
+        tune._evaluate(tiny_episodes, {"pointer.margin": 1.0}, "clean", small_run, None)
+
+
+def test_the_oracle_row_ids_are_the_ones_before_pointers_were_selectable(small_run):
+    # A search stopped before this change resumes from its rows/ (ids hash the same key).
+    import hashlib
+    import os
+
+    combo = {"stop_radius_m": 0.5}
+    key = [sorted(combo.items()), ["clean"], 3, os.path.abspath("d"), repr(small_run)]
+    old = hashlib.sha256(json.dumps(key).encode()).hexdigest()[:16]
+    assert tune._row_id(combo, ["clean"], 3, "d", small_run) == old
+    assert tune._row_id(combo, ["clean"], 3, "d", small_run, "seg") != old

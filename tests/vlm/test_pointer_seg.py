@@ -539,3 +539,86 @@ def test_combine_stages_makes_steps_cumulative_and_the_cli_plots_with_a_referenc
     assert (ref / "training_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(SystemExit):
         pst.main(["--out", str(tmp_path / "x"), "--steps", "1"])  # training needs --train / --val
+
+
+def test_the_tuning_grid_reaches_the_seg_pointers_geometry():
+    from spnav_jax.eval import tune
+
+    geometry = ps.PointerGeometry(area_point="centroid", area_margin_px=12.0)
+    grid = tune.parse_grid(
+        ["pointer.area_point=centroid,region", "pointer.area_margin_px=0,12"], geometry
+    )
+    assert grid == {"pointer.area_point": ("centroid", "region"), "pointer.area_margin_px": (0, 12)}
+    with pytest.raises(ValueError, match="area_point must be one of"):
+        tune.parse_grid(["pointer.area_point=middle"], geometry)
+
+
+def test_comparison_fallback_looks_for_the_other_instance_a_comparison_names():
+    rgb, depth, category, cam, pose, inst = _synthetic_room()
+    # The argmax sees one chair (instance 1, 3.0 m); a second "chair" 3.6 m away (the table's
+    # face) has chair probability ~0.02 only, and instance 2 is not a chair at all here.
+    logits = 20.0 * np.eye(ps.NUM_CLASSES, dtype=np.float32)[category].transpose(2, 0, 1)
+    chair = CATEGORY_ID["Chair"]
+    logits[chair] = np.where(inst == 1, 20.0, np.where(inst == 3, 16.1, 0.0))
+    logits[0] = np.where(inst == 2, 20.0, logits[0])
+    argmax = logits.argmax(0)
+    assert set(np.unique(inst[argmax == chair])) == {1}
+
+    class Unsure(ps.SegPointer):
+        def segment(self, rgb, depth, height):
+            return argmax, logits
+
+    ctx = PointerContext(seg=np.zeros(0), depth=depth, pose=pose, camera=cam, objects=())
+    farther = GoalDescription("object", "Chair", "farther", "Chair", "the farther chair")
+    closer = dataclasses.replace(farther, relation="closer", text="the closer chair")
+
+    def pointed(geometry, goal):
+        res = Unsure(model=ps.SegNet(TINY), geometry=geometry)(rgb, goal, context=ctx)
+        u, v = (int(c) for c in res.points_uv[0])
+        return int(inst[v, u])
+
+    on = ps.PointerGeometry(fallback_threshold=0.01, comparison_fallback=True)
+    assert pointed(on, farther) == 3 and pointed(on, closer) == 1
+    # Off, or without a second threshold, the one chair the argmax sees is the answer.
+    assert pointed(dataclasses.replace(on, comparison_fallback=False), farther) == 1
+    assert pointed(ps.PointerGeometry(comparison_fallback=True), farther) == 1
+    # Other relations never take the second look.
+    near = dataclasses.replace(farther, relation="near", reference="DiningTable")
+    assert pointed(on, near) == 1
+
+
+def test_ring_margin_points_at_the_near_rings_pixel_nearest_the_reference():
+    rgb, depth, category, cam, pose, inst = _synthetic_room()
+    ctx = PointerContext(seg=np.zeros(0), depth=depth, pose=pose, camera=cam, objects=())
+    near = GoalDescription("area", None, "near", "DiningTable", "the free space near the table")
+    side = dataclasses.replace(near, relation="in_front_of", text="the space in front of it")
+    xyz, _ = ps.lift(depth, cam, pose)
+    table = ps.seen_from_mask(inst == 3, xyz, pose, "DiningTable", 3)
+    centre = np.array([table.centre_world[0], table.centre_world[2]])
+    cfg = ps.PointerGeometry().relation
+    ring = (category == 0) & rel.area_mask(xyz[..., [0, 2]], table, "near", pose, cfg)
+    inner = ps._interior(ring)
+
+    def pick(geometry, goal):
+        ptr = _GroundTruthSeg(category)
+        ptr.geometry = geometry
+        u, v = (int(c) for c in ptr(rgb, goal, context=ctx).points_uv[0])
+        return u, v
+
+    plain = ps.PointerGeometry(area_point="centroid", area_margin_px=2.0)
+    ringed = dataclasses.replace(plain, ring_margin_px=2.0)
+    u0, v0 = pick(plain, near)
+    u1, v1 = pick(ringed, near)
+    assert ring[v1, u1] and inner[v1, u1] >= 2.0
+    # The ring's visible floor is its near side; the ring rule's pixel is nearer the table.
+    d0 = np.hypot(*(xyz[v0, u0, [0, 2]] - centre))
+    d1 = np.hypot(*(xyz[v1, u1, [0, 2]] - centre))
+    assert d1 < d0 - 0.1
+    # The same ring pixel as brute force: the ring pixel >= 2 px inside nearest the centre.
+    vv, uu = np.nonzero(ring & (inner >= 2.0))
+    best = np.argmin(np.hypot(xyz[vv, uu, 0] - centre[0], xyz[vv, uu, 2] - centre[1]))
+    assert np.hypot(*(xyz[v1, u1, [0, 2]] - xyz[vv[best], uu[best], [0, 2]])) < 0.1
+    # The sides keep the area_point rule.
+    assert pick(plain, side) == pick(ringed, side)
+    with pytest.raises(ValueError, match="ring_margin_px must be finite"):
+        ps.PointerGeometry(ring_margin_px=-1.0)
