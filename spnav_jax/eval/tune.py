@@ -13,7 +13,7 @@ the agent that sees for itself, whose goal points are off by the pointer's error
     python -m spnav_jax.eval.tune --data runs/val --out runs/tune-seg --pointer seg-pointer \\
         --grid stop_radius_m=0.4,0.75 --grid pointer.area_point=centroid,region
 
-The The chosen combination has the highest SR averaged over the
+The chosen combination has the highest SR averaged over the
 tracks; SR within ``--tie`` of the best is a tie, broken by the averaged SPL, then by the
 fewest changes from the defaults. Writes ``tune.json`` (every row, the rule, the choice) and
 ``tune.md`` (the table) to ``--out``; a finished combination is kept in ``rows/`` and skipped
@@ -51,6 +51,7 @@ _RUN_FIELDS = {f.name: f for f in dataclasses.fields(runner.RunConfig) if f.name
 _FIELDS = _PLANNER_FIELDS | _RUN_FIELDS
 # A grid name "pointer.X" sets field X of the pointer's ``geometry`` (a dataclass).
 POINTER_PREFIX = "pointer."
+ORACLE_AGENT = "Map-to-Action on the OraclePointer's goal points"
 
 
 def parse_grid(specs: Sequence[str], pointer_geometry: Any = None) -> dict[str, tuple[Any, ...]]:
@@ -236,13 +237,16 @@ def tune(
     is replaced by each of ``tracks``; map, camera, step cap, seed and batch as given).
     ``pointer`` (default: the OraclePointer, ground truth) and ``reasoner`` (None: the pointer
     gets the raw instruction) make the agent tuned; ``agent`` names them in the row ids and the
-    report (give one whenever ``pointer`` is given).
+    report, and is required with a ``pointer`` (the rows are keyed by it: tune another
+    checkpoint of the same pointer into another ``out``).
 
     Returns the ``tune.json`` document: ``rows`` (constants, per-track sr / spl / ne / n / ci,
     the track means ``sr`` / ``spl``), ``chosen`` (one of the rows), ``defaults`` and ``rule``.
     """
     if not episodes:
         raise ValueError("no episodes to tune on")
+    if pointer is not None and not agent:
+        raise ValueError("tune(pointer=...) needs agent=, the name its rows are kept under")
     config = runner.RunConfig() if config is None else config
     rows_dir = out / "rows"
     rows_dir.mkdir(parents=True, exist_ok=True)
@@ -272,7 +276,7 @@ def tune(
     chosen = choose(rows, tie, geometry)
     doc = {
         "data": data,
-        "agent": agent or "Map-to-Action on the OraclePointer's goal points",
+        "agent": agent or ORACLE_AGENT,
         "episodes": len(episodes),
         "tracks": list(tracks),
         "grid": {k: list(v) for k, v in grid.items()},
@@ -312,8 +316,7 @@ def markdown(doc: Mapping[str, Any]) -> str:
     n = doc["episodes"]
     lines += [
         "",
-        f"N = {n} val episodes per cell, "
-        f"{doc.get('agent', 'Map-to-Action on the OraclePointer' + chr(39) + 's goal points')}. "
+        f"N = {n} val episodes per cell, {doc.get('agent', ORACLE_AGENT)}. "
         f"Rule: {doc['rule']}. Chosen: {doc['chosen']['constants']} "
         f"(defaults before: {doc['defaults']}).",
     ]

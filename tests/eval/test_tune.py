@@ -175,6 +175,15 @@ def test_a_pointer_grid_sets_the_pointers_geometry_on_a_copy(tiny_episodes, smal
     assert len(list((tmp_path / "rows").iterdir())) == len(rows) + 1
 
 
+def test_a_tuned_pointer_needs_an_agent_name_and_a_known_name(tiny_episodes, tmp_path, capsys):
+    with pytest.raises(ValueError, match="needs agent="):
+        tune.tune(tiny_episodes, {"stall_steps": (8,)}, ["clean"], tmp_path, pointer=object())
+    argv = ["--data", str(tmp_path), "--out", str(tmp_path / "o"), "--grid", "stall_steps=8"]
+    with pytest.raises(SystemExit) as exc:
+        tune.main([*argv, "--pointer", "no-such-pointer"])
+    assert exc.value.code == 2 and "unknown pointer 'no-such-pointer'" in capsys.readouterr().err
+
+
 def test_choose_counts_a_pointer_field_default_as_the_pointers_own_value():
     geometry = _Geometry(margin=12.0)  # a checkpoint's choice, not the class default 0
     own = _row(0.9, 0.8, **{"pointer.margin": 12.0})
