@@ -666,6 +666,15 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("--port", type=positive_int, default=9090, help="web viewer port")
     view.set_defaults(func=cmd_view, cmd="view")
 
+    tune = sub.add_parser(
+        "tune",
+        help="choose planner / map / pointer constants on val episodes (see spnav tune -h)",
+        description="python -m spnav_jax.eval.tune with model pointers (--pointer seg-pointer)",
+        formatter_class=fmt,
+        add_help=False,
+    )
+    tune.set_defaults(func=lambda args: cmd_tune([]), cmd="tune")
+
     from spnav_jax.data import cli as data_cli
 
     data_cli.register(sub)
@@ -675,7 +684,22 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _tune_agent(pointer: str, reasoner: str):
+    """``spnav tune``'s agent: a pointer and a reasoner by name (CLIError for a bad one)."""
+    return make_pointer(pointer), make_reasoner(reasoner)
+
+
+def cmd_tune(argv: list[str]) -> int:
+    """``spnav tune ARGS``: ``python -m spnav_jax.eval.tune ARGS`` with model pointers."""
+    from spnav_jax.eval import tune
+
+    return tune.main(argv, make_agent=_tune_agent, prog="spnav tune")
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["tune"]:  # its own parser: every option goes to the tuning command line
+        return cmd_tune(argv[1:])
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

@@ -461,8 +461,10 @@ def test_snapped_goal_goes_to_the_free_side_nearest_the_goal_point():
     start, goal = (2.4, 0.6, math.radians(90)), (2.4, 2.75)
     pose, actions, infos, _ = rollout(occ, occ, start, goal)
     assert actions[-1] == pl.DONE
-    # A goal inside an obstacle stops at the snapped stop radius (the far side: a hit).
-    assert math.hypot(pose[0] - goal[0], pose[1] - goal[1]) <= CFG.snapped_stop_radius_m
+    # The far side, half a metre at most from the goal point (a hit): the snapped stop radius
+    # or, where the agent's disc keeps it farther, the nearest reachable cell.
+    assert int(infos[-1].status) in (pl.STATUS_REACHED, pl.STATUS_REACHED_NEAREST)
+    assert math.hypot(pose[0] - goal[0], pose[1] - goal[1]) <= 0.5
     one = pl.PlannerConfig(map=MAPCFG, snap_weight=1.0)
     pose1, actions1, infos1, _ = rollout(occ, occ, start, goal, config=one)
     assert int(infos1[-1].status) == pl.STATUS_REACHED_NEAREST

@@ -8,9 +8,10 @@ Every combination of the ``--grid`` values (``PlannerConfig`` fields, the map's
 model pointer's ``geometry``; the rest keep their defaults) drives Map-to-Action on every
 ``--track``. By default it drives to the OraclePointer's goal points, so the navigator alone is
 measured; ``--pointer seg-pointer`` (with ``--reasoner``, default rule) tunes the constants for
-the agent that sees for itself, whose goal points are off by the pointer's errors:
+the agent that sees for itself, whose goal points are off by the pointer's errors (run through
+``spnav tune``, the composition root that loads model pointers; the options are the same):
 
-    python -m spnav_jax.eval.tune --data runs/val --out runs/tune-seg --pointer seg-pointer \\
+    spnav tune --data runs/val --out runs/tune-seg --pointer seg-pointer \\
         --grid stop_radius_m=0.4,0.75 --grid pointer.area_point=centroid,region
 
 The chosen combination has the highest SR averaged over the
@@ -35,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from spnav_jax import planner as planner_lib
+from spnav_jax.core.errors import CLIError
 from spnav_jax.eval import agents, metrics, pointers, runner
 from spnav_jax.eval.navigators import MapToAction
 
@@ -347,20 +349,28 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(
+    argv: list[str] | None = None,
+    make_agent: Callable[[str, str], tuple[Any, Any]] | None = None,
+    prog: str | None = None,
+) -> int:
+    """The command line. ``make_agent(pointer_name, reasoner_name) -> (pointer, reasoner)``
+    builds a non-oracle agent (the composition root, ``spnav tune``, passes it: model pointers
+    live in spnav_vlm); it raises :class:`~spnav_jax.core.errors.CLIError` for a bad name."""
     ap = _parser()
+    if prog is not None:
+        ap.prog = prog
     args = ap.parse_args(argv)
     from spnav_jax.data.io import DatasetError, load_episodes, read_manifest
 
     pointer = reasoner = None
     agent = ""
     if args.pointer != "oracle":
-        from spnav_jax import cli
-
+        if make_agent is None:  # model pointers live in spnav_vlm, which spnav_jax never imports
+            ap.error(f"--pointer {args.pointer}: run `spnav tune`, which loads model pointers")
         try:
-            pointer = cli.make_pointer(args.pointer)
-            reasoner = cli.make_reasoner(args.reasoner)
-        except cli.CLIError as e:
+            pointer, reasoner = make_agent(args.pointer, args.reasoner)
+        except CLIError as e:
             ap.error(str(e))
         agent = f"SpNav ({args.reasoner} + {args.pointer}) with Map-to-Action"
     try:

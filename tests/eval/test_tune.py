@@ -179,9 +179,16 @@ def test_a_tuned_pointer_needs_an_agent_name_and_a_known_name(tiny_episodes, tmp
     with pytest.raises(ValueError, match="needs agent="):
         tune.tune(tiny_episodes, {"stall_steps": (8,)}, ["clean"], tmp_path, pointer=object())
     argv = ["--data", str(tmp_path), "--out", str(tmp_path / "o"), "--grid", "stall_steps=8"]
+    # Model pointers live in spnav_vlm: only the composition root (spnav tune) builds them.
     with pytest.raises(SystemExit) as exc:
-        tune.main([*argv, "--pointer", "no-such-pointer"])
-    assert exc.value.code == 2 and "unknown pointer 'no-such-pointer'" in capsys.readouterr().err
+        tune.main([*argv, "--pointer", "seg-pointer"])
+    assert exc.value.code == 2 and "run `spnav tune`" in capsys.readouterr().err
+    from spnav_jax import cli
+
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["tune", *argv, "--pointer", "no-such-pointer"])
+    assert exc.value.code == 2
+    assert "unknown pointer 'no-such-pointer'" in capsys.readouterr().err
 
 
 def test_choose_counts_a_pointer_field_default_as_the_pointers_own_value():
