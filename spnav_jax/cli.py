@@ -46,6 +46,7 @@ commands:
   eval      evaluate one agent on a generated dataset (batched; --ray-address to scale out)
   view      open a recording in the rerun viewer (--web: the bundled web viewer, localhost)
   dataset   generate, inspect or export the dataset (see `spnav dataset -h`)
+  tune      choose planner, map or pointer constants on val episodes (`spnav tune -h`)
 
 `spnav <command> -h` lists a command's options with their defaults.
 """
