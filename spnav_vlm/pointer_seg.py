@@ -74,6 +74,7 @@ DEPTH_SCALE_M = 5.0
 HEIGHT_SCALE_M = 1.5
 FLOOR_MAX_M = 0.05
 AREA_POINTS = ("interior", "centroid", "region")
+OBJECT_POINTS = ("centre", "surface")
 AREA_CELL_M = 0.05
 
 
@@ -235,6 +236,16 @@ class _Lite0Encoder(nn.Module):
         return out
 
 
+def upsample_nearest(y: torch.Tensor, size) -> torch.Tensor:
+    """``F.interpolate(y, size, mode="nearest")`` for ``[B, C, h, w]``, bit for bit; an exact
+    doubling is a broadcast and one copy, about 10% of the U-Net's time faster on one CPU
+    thread than the interpolation kernel here (``bench/README.md``, seg-pointer latency)."""
+    b, c, h, w = y.shape
+    if tuple(size) == (2 * h, 2 * w):
+        return y[:, :, :, None, :, None].expand(b, c, h, 2, w, 2).reshape(b, c, 2 * h, 2 * w)
+    return F.interpolate(y, size=tuple(size), mode="nearest")
+
+
 class SegNet(nn.Module):
     """U-Net: ``[B, C, S, S]`` inputs -> ``[B, NUM_CLASSES, S, S]`` logits (``S = image_size``)."""
 
@@ -258,6 +269,11 @@ class SegNet(nn.Module):
         self.head = nn.Conv2d(w[0], NUM_CLASSES, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.head(self.features(x))
+
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        """``[B, C, S, S]`` inputs -> ``[B, F, S, S]``: everything before the 1 x 1 ``head``, which
+        is linear, so averaged features give the averaged logits."""
         if self.encoder is not None:
             feats = self.encoder(x)
             y = self.lateral[-1](feats[-1])
@@ -266,16 +282,16 @@ class SegNet(nn.Module):
             y = self.smooth(y)
             s = self.stem(x)
             y = F.interpolate(y, size=s.shape[-2:], mode="bilinear", align_corners=False)
-            return self.head(self.fine(torch.cat([y, s], 1)))
+            return self.fine(torch.cat([y, s], 1))
         skips = [self.stem(x)]
         for d in self.down:
             skips.append(d(skips[-1]))
         y = skips.pop()
         for up in reversed(self.up):
             s = skips.pop()
-            y = F.interpolate(y, size=s.shape[-2:], mode="nearest")
+            y = upsample_nearest(y, s.shape[-2:])
             y = up(torch.cat([y, s], 1))
-        return self.head(y)
+        return y
 
 
 def _rays(camera) -> np.ndarray:
@@ -341,6 +357,21 @@ def preprocess(rgb: np.ndarray, depth: np.ndarray, height: np.ndarray, size: int
         cols = ((np.arange(size) + 0.5) * w / size).astype(int)
         x = x[rows][:, cols]
     return np.ascontiguousarray(x.transpose(2, 0, 1))
+
+
+def channel_argmax(logits: np.ndarray) -> np.ndarray:
+    """``[s, s]`` int: ``logits.argmax(0)`` of ``[K, s, s]`` logits, the first of equal maxima,
+    as numpy's; a NaN pixel (no maximum) is class 0. numpy reduces a leading axis with strided
+    reads (8 ms for 130 x 128 x 128 here); one max and K plane comparisons read it in order
+    (2.4 ms)."""
+    x = np.asarray(logits)
+    if x.ndim != 3 or x.shape[0] == 0:
+        raise ValueError(f"logits must be [K >= 1, H, W], got shape {x.shape}")
+    top = x.max(0)
+    out = np.zeros(top.shape, np.intp)
+    for k in range(x.shape[0] - 1, -1, -1):
+        out[x[k] == top] = k
+    return out
 
 
 def upsample_labels(labels: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -469,6 +500,14 @@ class PointerGeometry:
         far (frame pixels) from the area's border in the image. The ring's goal point, the
         centroid of its reachable cells, lies near the reference, while the ring's visible floor
         is its near side.
+      object_point: how an object's pixel is chosen among its instance's pixels (those at
+        least ``interior_px`` from the mask's border where there are such): ``"centre"`` the
+        one whose lifted point is nearest the estimated 3D centre in the floor plane;
+        ``"surface"`` the one nearest (in the image) the centroid of the pixels whose depth
+        lies within ``surface_band`` (relative) of the instance's median depth. A mask that
+        spills onto the wall or floor behind a thin object pulls the 3D centre back, and the
+        pixel nearest it is then often a spilled one; the median depth is the object's.
+      surface_band: ``"surface"``'s depth band, relative to the median depth (> 0).
       comparison_fallback: "the closer / farther X" names two or more instances of X; when
         the argmax shows one, the others are looked for among the pixels outside it whose
         probability reaches ``fallback_threshold``, and the comparison runs over all of them.
@@ -495,10 +534,18 @@ class PointerGeometry:
     area_point: str = "interior"
     area_margin_px: float = 0.0
     flip_average: bool = False
+    object_point: str = "centre"
+    surface_band: float = 0.1
 
     def __post_init__(self) -> None:
         if self.area_point not in AREA_POINTS:
             raise ValueError(f"area_point must be one of {AREA_POINTS}, got {self.area_point!r}")
+        if self.object_point not in OBJECT_POINTS:
+            raise ValueError(
+                f"object_point must be one of {OBJECT_POINTS}, got {self.object_point!r}"
+            )
+        if not (self.surface_band > 0 and math.isfinite(self.surface_band)):
+            raise ValueError(f"surface_band must be finite and > 0, got {self.surface_band}")
         for name in ("area_margin_px", "ring_margin_px"):
             v = getattr(self, name)
             if v is not None and not (v >= 0 and math.isfinite(v)):
@@ -517,6 +564,33 @@ def _region_centroid(ref, relation: str, pose, cfg: rel.RelationConfig) -> np.nd
     if not inside.any():
         return np.array([ref.centre_world[0], ref.centre_world[2]], np.float64)
     return grid[inside].mean(0)
+
+
+def _surface_pixel(
+    mask: np.ndarray, inner: np.ndarray, depth: np.ndarray, band: float
+) -> tuple[int, int]:
+    """``(u, v)``: among ``mask``'s pixels (``[H, W]`` bool, non-empty) whose depth is within
+    ``band`` x the median depth of the median (or the pixels nearest the median, where that band
+    holds none), those in ``inner`` (``[H, W]`` bool) where any
+    are, the one nearest the band's image centroid. Non-finite depths are never in the band;
+    a mask without any finite depth falls back to its own centroid."""
+    vv, uu = np.nonzero(mask)
+    d = np.asarray(depth, np.float64)[vv, uu]
+    finite = np.isfinite(d)
+    if finite.any():
+        med = float(np.median(d[finite]))
+        off = np.where(finite, np.abs(d - med), np.inf)
+        # The pixels nearest the median are always in (an even count's median may be no pixel's).
+        ok = finite & (off <= max(band * med, float(off.min())))
+    else:
+        ok = np.ones(len(vv), bool)
+    sel = ok & inner[vv, uu]
+    if not sel.any():
+        sel = ok
+    cu, cv = uu[ok].mean(), vv[ok].mean()
+    idx = np.flatnonzero(sel)
+    i = idx[np.argmin((uu[idx] - cu) ** 2 + (vv[idx] - cv) ** 2)]
+    return int(uu[i]), int(vv[i])
 
 
 def _interior(mask: np.ndarray) -> np.ndarray:
@@ -581,7 +655,7 @@ class SegPointer:
         return None if cal is None or cal.get("threshold") is None else float(cal["threshold"])
 
     # ------------------------------------------------------------------ perception
-    @torch.no_grad()
+    @torch.inference_mode()
     def logits(self, rgb: np.ndarray, depth: np.ndarray, height: np.ndarray) -> np.ndarray:
         """Per-pixel class logits ``[NUM_CLASSES, s, s]`` at the network's size."""
         size = self.model.config.image_size
@@ -590,14 +664,16 @@ class SegPointer:
             x = x[:, :3]
         if not self.geometry.flip_average:
             return self.model(x)[0].numpy()
-        out = self.model(torch.cat([x, x.flip(-1)]))
-        return (0.5 * (out[0] + out[1].flip(-1))).numpy()
+        # The mean of the frame's and the mirrored frame's logits (mirrored back); the head is
+        # a 1 x 1 convolution, so it runs once, on the mean of the features.
+        f = self.model.features(torch.cat([x, x.flip(-1)]))
+        return self.model.head(0.5 * (f[:1] + f[1:].flip(-1)))[0].numpy()
 
     def segment(self, rgb: np.ndarray, depth: np.ndarray, height: np.ndarray):
         """``(category[H, W] int, logits[K, s, s])``: the argmax class upsampled to the frame."""
         logits = self.logits(rgb, depth, height)
         h, w = np.shape(rgb)[:2]
-        return upsample_labels(logits.argmax(0), (h, w)), logits
+        return upsample_labels(channel_argmax(logits), (h, w)), logits
 
     # ------------------------------------------------------------------ goals
     def _parse(self, goal: GoalDescription) -> GoalDescription:
@@ -674,9 +750,15 @@ class SegPointer:
                 return max(ok, key=lambda c: c[0].pixels), True
         return max(cands, key=lambda c: c[0].pixels), False
 
-    def _object_pixel(self, obj: rel.SeenObject, mask: np.ndarray, xyz: np.ndarray):
-        dist = _interior(mask)
-        inner = dist >= self.geometry.interior_px
+    def _object_pixel(
+        self, obj: rel.SeenObject, mask: np.ndarray, xyz: np.ndarray, depth: np.ndarray
+    ) -> tuple[int, int]:
+        """``(u, v)``: the pixel of ``mask`` (``[H, W]`` bool, non-empty) the geometry's
+        ``object_point`` rule picks (``xyz [H, W, 3]`` lifted points, ``depth [H, W]``)."""
+        g = self.geometry
+        inner = _interior(mask) >= g.interior_px
+        if g.object_point == "surface":
+            return _surface_pixel(mask, inner, depth, g.surface_band)
         sel = inner if inner.any() else mask
         vv, uu = np.nonzero(sel)
         d = np.hypot(xyz[vv, uu, 0] - obj.centre_world[0], xyz[vv, uu, 2] - obj.centre_world[2])
@@ -728,7 +810,7 @@ class SegPointer:
             if pick is None:
                 return self._best_probability(logits, goal.target, rgb.shape[:2])
             obj, mask = pick
-            u, v = self._object_pixel(obj, mask, xyz)
+            u, v = self._object_pixel(obj, mask, xyz, depth)
             ev = self._evidence(logits, CATEGORY_ID[goal.target], mask, holds, area=False)
             return self._result(u + 0.5, v + 0.5, mask, ev), ev
         if goal.reference is None:

@@ -622,3 +622,89 @@ def test_ring_margin_points_at_the_near_rings_pixel_nearest_the_reference():
     assert pick(plain, side) == pick(ringed, side)
     with pytest.raises(ValueError, match="ring_margin_px must be finite"):
         ps.PointerGeometry(ring_margin_px=-1.0)
+
+
+def _spilled_lamp():
+    """A thin lamp (10 columns, 3.0 m) in front of a wall (5 m), and a "network" mask that also
+    covers six columns beside it whose depth climbs from the lamp's towards the wall's in steps
+    the depth-jump split keeps joined (a spill onto the floor and wall behind). Returns
+    (rgb, depth, category, lamp, camera)."""
+    cam = Camera.default(64)
+    depth = np.full((64, 64), 5.0, np.float32)
+    lamp = np.zeros((64, 64), bool)
+    lamp[10:50, 26:36] = True
+    depth[lamp] = 3.0
+    for col, d in zip(range(36, 42), (3.2, 3.4, 3.6, 3.85, 4.1, 4.4), strict=True):
+        depth[10:50, col] = d
+    category = np.zeros((64, 64), np.int64)
+    category[10:50, 26:42] = CATEGORY_ID["FloorLamp"]
+    return np.zeros((64, 64, 3), np.uint8), depth, category, lamp, cam
+
+
+def test_surface_object_point_stays_on_a_thin_object_its_mask_spills_past():
+    rgb, depth, category, lamp, cam = _spilled_lamp()
+    ctx = PointerContext(seg=np.zeros(0), depth=depth, pose=(0, 0, 0), camera=cam, objects=())
+    goal = GoalDescription("object", "FloorLamp", text="the floor lamp")
+    ptr = _GroundTruthSeg(category)
+    assert len(ps.instances(category > 0, depth, 12)) == 1  # the spill is part of the instance
+
+    def pointed(**kw):
+        ptr.geometry = dataclasses.replace(ps.PointerGeometry(), **kw)
+        u, v = (int(c) for c in ptr(rgb, goal, context=ctx).points_uv[0])
+        return u, v
+
+    # The 3D centre is pulled back by the spill, and the pixel nearest it is a spilled one.
+    u, v = pointed(object_point="centre")
+    assert not lamp[v, u] and depth[v, u] > 3.1
+    # Band 0.3 around the median (3.0 m) holds the lamp and the spill up to 3.85 m: their
+    # image centroid, column (400 * 30.5 + 160 * 37.5) / 560 = 32.5, is on the lamp.
+    u, v = pointed(object_point="surface", surface_band=0.3)
+    assert lamp[v, u] and abs(u - 32.5) <= 1 and abs(v - 29.5) <= 1
+    # A band so narrow that it keeps the median depth only: the lamp's own centre.
+    u, v = pointed(object_point="surface", surface_band=1e-3)
+    assert lamp[v, u] and abs(u - 30.5) <= 1
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.floats(1e-3, 1.0))
+def test_surface_pixel_is_a_mask_pixel_and_ignores_non_finite_depth(seed, band):
+    rng = np.random.default_rng(seed)
+    mask = rng.random((12, 12)) < 0.4
+    mask[rng.integers(12), rng.integers(12)] = True
+    depth = rng.uniform(0.5, 5.0, (12, 12)).astype(np.float32)
+    depth[rng.random((12, 12)) < 0.2] = np.nan
+    inner = ps._interior(mask) >= 2.0
+    u, v = ps._surface_pixel(mask, inner, depth, band)
+    assert mask[v, u]
+    if np.isfinite(depth[mask]).any():
+        assert np.isfinite(depth[v, u])
+        med = np.median(depth[mask][np.isfinite(depth[mask])])
+        nearest = np.min(np.abs(depth[mask][np.isfinite(depth[mask])] - med))
+        assert abs(depth[v, u] - med) <= max(band * med, nearest) + 1e-6
+
+
+def test_object_point_settings_are_checked():
+    with pytest.raises(ValueError, match="object_point must be one of"):
+        ps.PointerGeometry(object_point="middle")
+    for bad in (0.0, -0.1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="surface_band must be finite and > 0"):
+            ps.PointerGeometry(surface_band=bad)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(1, 6))
+def test_channel_argmax_is_numpys_argmax_with_ties(seed, k):
+    rng = np.random.default_rng(seed)
+    x = rng.integers(0, 3, (k, 5, 7)).astype(np.float32)  # many ties
+    np.testing.assert_array_equal(ps.channel_argmax(x), x.argmax(0))
+    x[:, 0, 0] = np.nan
+    assert ps.channel_argmax(x)[0, 0] == 0
+    with pytest.raises(ValueError, match="logits must be"):
+        ps.channel_argmax(np.zeros((4, 4)))
+
+
+@pytest.mark.parametrize("shape,size", [((2, 3, 4, 5), (8, 10)), ((1, 2, 3, 3), (7, 6))])
+def test_upsample_nearest_is_torchs_nearest_interpolation(shape, size):
+    y = torch.randn(shape)
+    ref = torch.nn.functional.interpolate(y, size=size, mode="nearest")
+    assert torch.equal(ps.upsample_nearest(y, size), ref)
