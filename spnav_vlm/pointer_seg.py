@@ -246,6 +246,20 @@ def upsample_nearest(y: torch.Tensor, size) -> torch.Tensor:
     return F.interpolate(y, size=tuple(size), mode="nearest")
 
 
+def upsample_cat(y: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
+    """``torch.cat([upsample_nearest(y, skip's size), skip], 1)``, bit for bit, written once
+    into one buffer where the size doubles (the upsampled copy and the concatenation's copy
+    were a third of the decoder's time on one CPU thread)."""
+    b, c, h, w = y.shape
+    size = skip.shape[-2:]
+    if tuple(size) != (2 * h, 2 * w) or skip.shape[0] != b:
+        return torch.cat([upsample_nearest(y, size), skip], 1)
+    out = y.new_empty((b, c + skip.shape[1], 2 * h, 2 * w))
+    out[:, :c].view(b, c, h, 2, w, 2).copy_(y[:, :, :, None, :, None].expand(b, c, h, 2, w, 2))
+    out[:, c:].copy_(skip)
+    return out
+
+
 class SegNet(nn.Module):
     """U-Net: ``[B, C, S, S]`` inputs -> ``[B, NUM_CLASSES, S, S]`` logits (``S = image_size``)."""
 
@@ -288,9 +302,7 @@ class SegNet(nn.Module):
             skips.append(d(skips[-1]))
         y = skips.pop()
         for up in reversed(self.up):
-            s = skips.pop()
-            y = upsample_nearest(y, s.shape[-2:])
-            y = up(torch.cat([y, s], 1))
+            y = up(upsample_cat(y, skips.pop()))
         return y
 
 
@@ -694,10 +706,9 @@ class SegPointer:
         mask = cat == cid
         tau = self.geometry.class_threshold if tau is None else tau
         if tau < 1.0:
-            if "lse" not in memo:
-                top = logits.max(0)
-                memo["lse"] = top + np.log(np.exp(logits - top).sum(0))
-            p = np.exp(logits[cid] - memo["lse"]) >= tau
+            if "top" not in memo:
+                memo["top"] = logits.max(0)
+            p = class_probability(logits, cid, tau, memo["top"]) >= tau
             mask = mask | upsample_labels(p, cat.shape)
         return mask
 
@@ -897,7 +908,7 @@ class SegPointer:
         cid = CATEGORY_ID.get(object_type)
         if cid is None:
             return PointResult.failed("not_found"), None
-        p = _softmax_class(logits, cid)
+        p = class_probability(logits, cid, 0.2)
         v, u = np.unravel_index(int(np.argmax(p)), p.shape)
         if p[v, u] < 0.2:
             return PointResult.failed("not_found"), None
@@ -918,10 +929,28 @@ EVIDENCE_FEATURES = (
 )
 
 
-def _softmax_class(logits: np.ndarray, cid: int) -> np.ndarray:
-    """``[s, s]`` softmax probability of class ``cid`` from logits ``[K, s, s]``."""
-    top = logits.max(0)
-    return np.exp(logits[cid] - top) / np.exp(logits - top).sum(0)
+def class_probability(
+    logits: np.ndarray, cid: int, floor: float = 0.0, top: np.ndarray | None = None
+) -> np.ndarray:
+    """``[s, s]`` softmax probability of class ``cid`` from logits ``[K, s, s]``, exact where it
+    reaches ``floor`` (in [0, 1)) and 0 where it certainly does not: a probability is at most
+    ``exp(logit - max logit)``, so the softmax runs on those pixels only (the whole map's costs
+    ~10 ms on one thread; a class at a probability floor is on a few pixels). ``top``: the
+    ``[s, s]`` maximum over classes, when the caller has it."""
+    if not 0.0 <= floor < 1.0:
+        raise ValueError(f"floor must be in [0, 1), got {floor}")
+    top = logits.max(0) if top is None else top
+    gap = logits[cid] - top
+    # A margin below log(floor), so rounding never drops a pixel at the floor.
+    cand = np.flatnonzero(gap >= math.log(floor) - 1e-3) if floor > 0 else None
+    if cand is None:
+        return np.exp(gap) / np.exp(logits - top).sum(0)
+    out = np.zeros(top.shape, np.float64 if logits.dtype == np.float64 else np.float32)
+    if cand.size:
+        flat = logits.reshape(logits.shape[0], -1)[:, cand]
+        t = top.ravel()[cand]
+        out.ravel()[cand] = np.exp(gap.ravel()[cand]) / np.exp(flat - t).sum(0)
+    return out
 
 
 def _log_share(n_pixels: int, shape: tuple[int, int]) -> float:

@@ -708,3 +708,27 @@ def test_upsample_nearest_is_torchs_nearest_interpolation(shape, size):
     y = torch.randn(shape)
     ref = torch.nn.functional.interpolate(y, size=size, mode="nearest")
     assert torch.equal(ps.upsample_nearest(y, size), ref)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.sampled_from([0.0, 0.02, 0.2, 0.5]), st.integers(0, 4))
+def test_class_probability_is_the_softmax_wherever_it_reaches_the_floor(seed, floor, cid):
+    rng = np.random.default_rng(seed)
+    logits = (rng.normal(size=(5, 6, 7)) * rng.uniform(0.1, 8.0)).astype(np.float32)
+    full = torch.softmax(torch.from_numpy(logits), 0)[cid].numpy()
+    got = ps.class_probability(logits, cid, floor)
+    assert got.shape == full.shape
+    keep = full >= floor
+    np.testing.assert_allclose(got[keep], full[keep], rtol=1e-5, atol=1e-7)
+    assert np.all(got[~keep] < floor + 1e-6)
+    with pytest.raises(ValueError, match="floor must be in"):
+        ps.class_probability(logits, cid, 1.0)
+
+
+@pytest.mark.parametrize(
+    "shape,skip", [((2, 3, 4, 5), (2, 2, 8, 10)), ((1, 2, 3, 3), (1, 4, 7, 6))]
+)
+def test_upsample_cat_is_the_upsampled_concatenation(shape, skip):
+    y, s = torch.randn(shape), torch.randn(skip)
+    ref = torch.cat([torch.nn.functional.interpolate(y, size=skip[-2:], mode="nearest"), s], 1)
+    assert torch.equal(ps.upsample_cat(y, s), ref)
