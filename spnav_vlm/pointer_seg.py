@@ -520,6 +520,11 @@ class PointerGeometry:
         spills onto the wall or floor behind a thin object pulls the 3D centre back, and the
         pixel nearest it is then often a spilled one; the median depth is the object's.
       surface_band: ``"surface"``'s depth band, relative to the median depth (> 0).
+      surface_max_m: ``"surface"`` only for objects whose depth band spans at most this many
+        metres in the floor plane (None: every object); larger ones keep ``"centre"``. The
+        surface pixel of a sofa or a counter lifts to its front, up to a metre from the centre
+        the benchmark's SpON success is measured to, while the centre rule's lifted point
+        lies near it; a spill is a thin object's problem.
       comparison_fallback: "the closer / farther X" names two or more instances of X; when
         the argmax shows one, the others are looked for among the pixels outside it whose
         probability reaches ``fallback_threshold``, and the comparison runs over all of them.
@@ -548,6 +553,7 @@ class PointerGeometry:
     flip_average: bool = False
     object_point: str = "centre"
     surface_band: float = 0.1
+    surface_max_m: float | None = None
 
     def __post_init__(self) -> None:
         if self.area_point not in AREA_POINTS:
@@ -558,6 +564,9 @@ class PointerGeometry:
             )
         if not (self.surface_band > 0 and math.isfinite(self.surface_band)):
             raise ValueError(f"surface_band must be finite and > 0, got {self.surface_band}")
+        m = self.surface_max_m
+        if m is not None and not (m > 0 and math.isfinite(m)):
+            raise ValueError(f"surface_max_m must be finite and > 0 (or None), got {m}")
         for name in ("area_margin_px", "ring_margin_px"):
             v = getattr(self, name)
             if v is not None and not (v >= 0 and math.isfinite(v)):
@@ -578,24 +587,27 @@ def _region_centroid(ref, relation: str, pose, cfg: rel.RelationConfig) -> np.nd
     return grid[inside].mean(0)
 
 
-def _surface_pixel(
-    mask: np.ndarray, inner: np.ndarray, depth: np.ndarray, band: float
-) -> tuple[int, int]:
-    """``(u, v)``: among ``mask``'s pixels (``[H, W]`` bool, non-empty) whose depth is within
-    ``band`` x the median depth of the median (or the pixels nearest the median, where that band
-    holds none), those in ``inner`` (``[H, W]`` bool) where any
-    are, the one nearest the band's image centroid. Non-finite depths are never in the band;
-    a mask without any finite depth falls back to its own centroid."""
+def _depth_band(mask: np.ndarray, depth: np.ndarray, band: float):
+    """``(vv, uu, ok)``: ``mask``'s pixels (``[H, W]`` bool, non-empty) and which of them have a
+    depth within ``band`` x the median depth of the median (at least the pixels nearest the
+    median: an even count's median may be no pixel's). Non-finite depths are never in the band;
+    a mask without any finite depth is all in."""
     vv, uu = np.nonzero(mask)
     d = np.asarray(depth, np.float64)[vv, uu]
     finite = np.isfinite(d)
-    if finite.any():
-        med = float(np.median(d[finite]))
-        off = np.where(finite, np.abs(d - med), np.inf)
-        # The pixels nearest the median are always in (an even count's median may be no pixel's).
-        ok = finite & (off <= max(band * med, float(off.min())))
-    else:
-        ok = np.ones(len(vv), bool)
+    if not finite.any():
+        return vv, uu, np.ones(len(vv), bool)
+    med = float(np.median(d[finite]))
+    off = np.where(finite, np.abs(d - med), np.inf)
+    return vv, uu, finite & (off <= max(band * med, float(off.min())))
+
+
+def _surface_pixel(
+    mask: np.ndarray, inner: np.ndarray, depth: np.ndarray, band: float
+) -> tuple[int, int]:
+    """``(u, v)``: among ``mask``'s pixels in the depth band (:func:`_depth_band`), those in
+    ``inner`` (``[H, W]`` bool) where any are, the one nearest the band's image centroid."""
+    vv, uu, ok = _depth_band(mask, depth, band)
     sel = ok & inner[vv, uu]
     if not sel.any():
         sel = ok
@@ -603,6 +615,18 @@ def _surface_pixel(
     idx = np.flatnonzero(sel)
     i = idx[np.argmin((uu[idx] - cu) ** 2 + (vv[idx] - cv) ** 2)]
     return int(uu[i]), int(vv[i])
+
+
+def _band_extent(mask: np.ndarray, xyz: np.ndarray, depth: np.ndarray, band: float) -> float:
+    """Metres: the floor-plane diagonal of the 5th-95th percentile box of the lifted points of
+    ``mask``'s depth band (``xyz [H, W, 3]``), the object's visible size without a spill."""
+    vv, uu, ok = _depth_band(mask, depth, band)
+    pts = np.asarray(xyz, np.float64)[vv[ok], uu[ok]][:, [0, 2]]
+    pts = pts[np.isfinite(pts).all(1)]
+    if len(pts) == 0:
+        return 0.0
+    lo, hi = np.percentile(pts, 5, axis=0), np.percentile(pts, 95, axis=0)
+    return float(np.hypot(*(hi - lo)))
 
 
 def _interior(mask: np.ndarray) -> np.ndarray:
@@ -768,7 +792,10 @@ class SegPointer:
         ``object_point`` rule picks (``xyz [H, W, 3]`` lifted points, ``depth [H, W]``)."""
         g = self.geometry
         inner = _interior(mask) >= g.interior_px
-        if g.object_point == "surface":
+        if g.object_point == "surface" and (
+            g.surface_max_m is None
+            or _band_extent(mask, xyz, depth, g.surface_band) <= g.surface_max_m
+        ):
             return _surface_pixel(mask, inner, depth, g.surface_band)
         sel = inner if inner.any() else mask
         vv, uu = np.nonzero(sel)

@@ -663,6 +663,18 @@ def test_surface_object_point_stays_on_a_thin_object_its_mask_spills_past():
     # A band so narrow that it keeps the median depth only: the lamp's own centre.
     u, v = pointed(object_point="surface", surface_band=1e-3)
     assert lamp[v, u] and abs(u - 30.5) <= 1
+    # surface_max_m: an object whose band is wider keeps the centre rule.
+    xyz, _ = ps.lift(depth, cam, (0, 0, 0))
+    width = ps._band_extent(category > 0, xyz, depth, 0.3)
+    band_pts = xyz[lamp | (category > 0) & (depth <= 3.85)]
+    lo, hi = np.percentile(band_pts[:, [0, 2]], [5, 95], axis=0)
+    assert width == pytest.approx(np.hypot(*(hi - lo)))
+    assert pointed(object_point="surface", surface_band=0.3, surface_max_m=1.01 * width) == (
+        pointed(object_point="surface", surface_band=0.3)
+    )
+    assert pointed(object_point="surface", surface_band=0.3, surface_max_m=0.99 * width) == (
+        pointed(object_point="centre")
+    )
 
 
 @settings(max_examples=40, deadline=None)
@@ -689,6 +701,9 @@ def test_object_point_settings_are_checked():
     for bad in (0.0, -0.1, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="surface_band must be finite and > 0"):
             ps.PointerGeometry(surface_band=bad)
+        with pytest.raises(ValueError, match="surface_max_m must be finite and > 0"):
+            ps.PointerGeometry(surface_max_m=bad)
+    assert ps.PointerGeometry(surface_max_m=None).surface_max_m is None
 
 
 @settings(max_examples=40, deadline=None)
