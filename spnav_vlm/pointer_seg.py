@@ -236,27 +236,21 @@ class _Lite0Encoder(nn.Module):
         return out
 
 
-def upsample_nearest(y: torch.Tensor, size) -> torch.Tensor:
-    """``F.interpolate(y, size, mode="nearest")`` for ``[B, C, h, w]``, bit for bit; an exact
-    doubling is a broadcast and one copy, about 10% of the U-Net's time faster on one CPU
-    thread than the interpolation kernel here (``bench/README.md``, seg-pointer latency)."""
-    b, c, h, w = y.shape
-    if tuple(size) == (2 * h, 2 * w):
-        return y[:, :, :, None, :, None].expand(b, c, h, 2, w, 2).reshape(b, c, 2 * h, 2 * w)
-    return F.interpolate(y, size=tuple(size), mode="nearest")
-
-
 def upsample_cat(y: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
-    """``torch.cat([upsample_nearest(y, skip's size), skip], 1)``, bit for bit, written once
-    into one buffer where the size doubles (the upsampled copy and the concatenation's copy
-    were a third of the decoder's time on one CPU thread)."""
+    """``torch.cat([F.interpolate(y, skip's size, mode="nearest"), skip], 1)`` for
+    ``[B, C, h, w]`` and ``[B, C2, H, W]``, bit for bit. Where the size doubles, ``y`` is written
+    straight into the four pixel phases of one buffer (no upsampled copy, then the
+    concatenation's copy of it; ``bench/bench_seg_kernels.py`` times both)."""
     b, c, h, w = y.shape
-    size = skip.shape[-2:]
-    if tuple(size) != (2 * h, 2 * w) or skip.shape[0] != b:
-        return torch.cat([upsample_nearest(y, size), skip], 1)
+    size = tuple(skip.shape[-2:])
+    if size != (2 * h, 2 * w) or skip.shape[0] != b:
+        return torch.cat([F.interpolate(y, size=size, mode="nearest"), skip], 1)
     out = y.new_empty((b, c + skip.shape[1], 2 * h, 2 * w))
-    out[:, :c].view(b, c, h, 2, w, 2).copy_(y[:, :, :, None, :, None].expand(b, c, h, 2, w, 2))
-    out[:, c:].copy_(skip)
+    up = out[:, :c]
+    for dv in (0, 1):
+        for du in (0, 1):
+            up[:, :, dv::2, du::2] = y
+    out[:, c:] = skip
     return out
 
 
@@ -374,8 +368,7 @@ def preprocess(rgb: np.ndarray, depth: np.ndarray, height: np.ndarray, size: int
 def channel_argmax(logits: np.ndarray) -> np.ndarray:
     """``[s, s]`` int: ``logits.argmax(0)`` of ``[K, s, s]`` logits, the first of equal maxima,
     as numpy's; a NaN pixel (no maximum) is class 0. numpy reduces a leading axis with strided
-    reads (8 ms for 130 x 128 x 128 here); one max and K plane comparisons read it in order
-    (2.4 ms)."""
+    reads; one max and K plane comparisons read it in order (``bench/bench_seg_kernels.py``)."""
     x = np.asarray(logits)
     if x.ndim != 3 or x.shape[0] == 0:
         raise ValueError(f"logits must be [K >= 1, H, W], got shape {x.shape}")
@@ -961,8 +954,8 @@ def class_probability(
 ) -> np.ndarray:
     """``[s, s]`` softmax probability of class ``cid`` from logits ``[K, s, s]``, exact where it
     reaches ``floor`` (in [0, 1)) and 0 where it certainly does not: a probability is at most
-    ``exp(logit - max logit)``, so the softmax runs on those pixels only (the whole map's costs
-    ~10 ms on one thread; a class at a probability floor is on a few pixels). ``top``: the
+    ``exp(logit - max logit)``, so the softmax runs on those pixels only (a class the argmax
+    does not show reaches a floor on few pixels; ``bench/bench_seg_kernels.py``). ``top``: the
     ``[s, s]`` maximum over classes, when the caller has it."""
     if not 0.0 <= floor < 1.0:
         raise ValueError(f"floor must be in [0, 1), got {floor}")

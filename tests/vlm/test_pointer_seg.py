@@ -718,13 +718,6 @@ def test_channel_argmax_is_numpys_argmax_with_ties(seed, k):
         ps.channel_argmax(np.zeros((4, 4)))
 
 
-@pytest.mark.parametrize("shape,size", [((2, 3, 4, 5), (8, 10)), ((1, 2, 3, 3), (7, 6))])
-def test_upsample_nearest_is_torchs_nearest_interpolation(shape, size):
-    y = torch.randn(shape)
-    ref = torch.nn.functional.interpolate(y, size=size, mode="nearest")
-    assert torch.equal(ps.upsample_nearest(y, size), ref)
-
-
 @settings(max_examples=40, deadline=None)
 @given(st.integers(0, 2**31 - 1), st.sampled_from([0.0, 0.02, 0.2, 0.5]), st.integers(0, 4))
 def test_class_probability_is_the_softmax_wherever_it_reaches_the_floor(seed, floor, cid):
