@@ -595,12 +595,11 @@ def _depth_band(mask: np.ndarray, depth: np.ndarray, band: float):
     return vv, uu, finite & (off <= max(band * med, float(off.min())))
 
 
-def _surface_pixel(
-    mask: np.ndarray, inner: np.ndarray, depth: np.ndarray, band: float
-) -> tuple[int, int]:
-    """``(u, v)``: among ``mask``'s pixels in the depth band (:func:`_depth_band`), those in
-    ``inner`` (``[H, W]`` bool) where any are, the one nearest the band's image centroid."""
-    vv, uu, ok = _depth_band(mask, depth, band)
+def _surface_pixel(banded, inner: np.ndarray) -> tuple[int, int]:
+    """``(u, v)``: among a mask's pixels in its depth band (``banded``: :func:`_depth_band`'s
+    result), those in ``inner`` (``[H, W]`` bool) where any are, the one nearest the band's
+    image centroid."""
+    vv, uu, ok = banded
     sel = ok & inner[vv, uu]
     if not sel.any():
         sel = ok
@@ -610,10 +609,11 @@ def _surface_pixel(
     return int(uu[i]), int(vv[i])
 
 
-def _band_extent(mask: np.ndarray, xyz: np.ndarray, depth: np.ndarray, band: float) -> float:
-    """Metres: the floor-plane diagonal of the 5th-95th percentile box of the lifted points of
-    ``mask``'s depth band (``xyz [H, W, 3]``), the object's visible size without a spill."""
-    vv, uu, ok = _depth_band(mask, depth, band)
+def _band_extent(banded, xyz: np.ndarray) -> float:
+    """Metres: the floor-plane diagonal of the 5th-95th percentile box of the lifted points
+    (``xyz [H, W, 3]``) of a mask's depth band (``banded``: :func:`_depth_band`'s result), the
+    object's visible size without a spill."""
+    vv, uu, ok = banded
     pts = np.asarray(xyz, np.float64)[vv[ok], uu[ok]][:, [0, 2]]
     pts = pts[np.isfinite(pts).all(1)]
     if len(pts) == 0:
@@ -785,11 +785,10 @@ class SegPointer:
         ``object_point`` rule picks (``xyz [H, W, 3]`` lifted points, ``depth [H, W]``)."""
         g = self.geometry
         inner = _interior(mask) >= g.interior_px
-        if g.object_point == "surface" and (
-            g.surface_max_m is None
-            or _band_extent(mask, xyz, depth, g.surface_band) <= g.surface_max_m
-        ):
-            return _surface_pixel(mask, inner, depth, g.surface_band)
+        if g.object_point == "surface":
+            banded = _depth_band(mask, depth, g.surface_band)  # once, for both uses
+            if g.surface_max_m is None or _band_extent(banded, xyz) <= g.surface_max_m:
+                return _surface_pixel(banded, inner)
         sel = inner if inner.any() else mask
         vv, uu = np.nonzero(sel)
         d = np.hypot(xyz[vv, uu, 0] - obj.centre_world[0], xyz[vv, uu, 2] - obj.centre_world[2])

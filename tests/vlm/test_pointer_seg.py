@@ -665,7 +665,7 @@ def test_surface_object_point_stays_on_a_thin_object_its_mask_spills_past():
     assert lamp[v, u] and abs(u - 30.5) <= 1
     # surface_max_m: an object whose band is wider keeps the centre rule.
     xyz, _ = ps.lift(depth, cam, (0, 0, 0))
-    width = ps._band_extent(category > 0, xyz, depth, 0.3)
+    width = ps._band_extent(ps._depth_band(category > 0, depth, 0.3), xyz)
     band_pts = xyz[lamp | (category > 0) & (depth <= 3.85)]
     lo, hi = np.percentile(band_pts[:, [0, 2]], [5, 95], axis=0)
     assert width == pytest.approx(np.hypot(*(hi - lo)))
@@ -686,7 +686,7 @@ def test_surface_pixel_is_a_mask_pixel_and_ignores_non_finite_depth(seed, band):
     depth = rng.uniform(0.5, 5.0, (12, 12)).astype(np.float32)
     depth[rng.random((12, 12)) < 0.2] = np.nan
     inner = ps._interior(mask) >= 2.0
-    u, v = ps._surface_pixel(mask, inner, depth, band)
+    u, v = ps._surface_pixel(ps._depth_band(mask, depth, band), inner)
     assert mask[v, u]
     if np.isfinite(depth[mask]).any():
         assert np.isfinite(depth[v, u])
