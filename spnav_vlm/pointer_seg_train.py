@@ -10,9 +10,11 @@ the QA pairs and ``DIR/masks`` their target masks (:func:`spnav_jax.data.qa.targ
 Training: cross-entropy over ``vocab.CATEGORIES`` per pixel, at the network's size (labels
 subsampled at pixel centres), class weights ``(freq / median freq) ** -0.5`` clipped to
 [0.2, 10]; AdamW with a linear warm-up and cosine decay; horizontal flips and brightness /
-contrast jitter. Every ``--eval-every`` steps: val pixel accuracy, mean IoU over the classes
-present, and the full pointer's accuracy on the first ``--eval-qa`` val QA pairs (the pointed
-pixel on the target mask: :func:`qa_accuracy`); the best by that accuracy is kept in ``--out``.
+contrast jitter; with ``--crop``, random crops, a ``--focus-crops`` share of them centred on a
+class drawn uniformly from those the view shows (:func:`crop_offsets`). Every
+``--eval-every`` steps: val pixel accuracy, mean IoU over the classes present, and the full
+pointer's accuracy on the first ``--eval-qa`` val QA pairs (the pointed pixel on the target
+mask: :func:`qa_accuracy`); the best by that accuracy is kept in ``--out``.
 
 Resumable: ``--out/state.pt`` (model, optimiser, step, RNG states, history), written atomically
 every ``--eval-every`` steps; the same command resumes. ``--max-minutes`` stops cleanly.
@@ -54,6 +56,7 @@ __all__ = [
     "TrainConfig",
     "train",
     "concat_views",
+    "crop_offsets",
     "export_last",
     "main",
 ]
@@ -201,6 +204,7 @@ class TrainConfig:
     seed: int = 0
     crop: int | None = None
     eval_views: int | None = None
+    focus_crops: float = 0.0
 
 
 def class_weights(y: np.ndarray) -> torch.Tensor:
@@ -211,6 +215,39 @@ def class_weights(y: np.ndarray) -> torch.Tensor:
     w = np.ones(NUM_CLASSES)
     w[present] = np.clip((freq[present] / med) ** -0.5, 0.2, 10.0)
     return torch.tensor(w, dtype=torch.float32)
+
+
+def crop_offsets(
+    labels: np.ndarray, crop: int, rng: np.random.Generator, focus: float = 0.0
+) -> np.ndarray:
+    """Top-left corners ``[B, 2]`` (row, column) of ``crop``-side crops of ``labels [B, S, S]``.
+
+    Uniform over the frame, except that with probability ``focus`` a crop is centred (then
+    clipped into the frame) on a random pixel of one class drawn uniformly from the classes
+    other than 0 that its view shows, so a vase is cropped as often as the sofa beside it.
+    ``focus`` 0 draws exactly the uniform corners (the same random numbers as before it
+    existed). A view showing only class 0 keeps its uniform crop.
+
+    Raises:
+      ValueError: ``focus`` outside [0, 1] or ``crop`` outside [1, S].
+    """
+    if not 0.0 <= focus <= 1.0:
+        raise ValueError(f"focus must be in [0, 1], got {focus}")
+    b, side = labels.shape[0], labels.shape[-1]
+    if not 1 <= crop <= side:
+        raise ValueError(f"crop must be in [1, {side}], got {crop}")
+    off = rng.integers(0, side - crop + 1, (b, 2))
+    if focus == 0.0:
+        return off
+    for k in np.flatnonzero(rng.random(b) < focus):
+        classes = np.unique(labels[k])
+        classes = classes[classes != 0]
+        if classes.size == 0:
+            continue
+        rows, cols = np.nonzero(labels[k] == rng.choice(classes))
+        i = rng.integers(rows.size)
+        off[k] = np.clip([rows[i] - crop // 2, cols[i] - crop // 2], 0, side - crop)
+    return off
 
 
 def _augment(x: torch.Tensor, y: torch.Tensor, g: torch.Generator):
@@ -311,7 +348,7 @@ def train(
         xb, yb = train_views.x[idx, :ch], train_views.y[idx]
         if cfg.crop is not None and cfg.crop < xb.shape[-1]:
             c = cfg.crop
-            off = rng.integers(0, xb.shape[-1] - c + 1, (len(idx), 2))
+            off = crop_offsets(yb, c, rng, cfg.focus_crops)
             xb = np.stack([a[:, i : i + c, j : j + c] for a, (i, j) in zip(xb, off, strict=True)])
             yb = np.stack([a[i : i + c, j : j + c] for a, (i, j) in zip(yb, off, strict=True)])
         x = torch.from_numpy(xb.astype(np.float32))
@@ -524,6 +561,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-depth", action="store_true", help="RGB only")
     p.add_argument("--backbone", default="unet", choices=("unet", "efficientnet-lite0"))
     p.add_argument("--crop", type=int, default=None, help="train on random crops of this side")
+    p.add_argument(
+        "--focus-crops",
+        type=float,
+        default=0.0,
+        help="share of crops centred on a class drawn uniformly from those a view shows (0)",
+    )
     p.add_argument("--steps", type=int, default=TrainConfig.steps)
     p.add_argument("--batch", type=int, default=TrainConfig.batch)
     p.add_argument("--lr", type=float, default=TrainConfig.lr)
@@ -594,6 +637,7 @@ def main(argv: list[str] | None = None) -> int:
         seed=args.seed,
         crop=args.crop,
         eval_views=args.eval_views,
+        focus_crops=args.focus_crops,
     )
     t0 = time.perf_counter()
     tv = concat_views([load_views(d, mcfg.image_size) for d in args.train])

@@ -307,6 +307,44 @@ def test_class_weights_are_bounded_and_favour_rare_classes():
     assert w[5] > w[0]
 
 
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(2, 24), st.integers(0, 3))
+def test_focus_crops_hold_a_small_object_and_stay_in_the_frame(seed, crop, corner):
+    side = 32
+    labels = np.zeros((6, side, side), np.uint8)
+    labels[:, :16, :] = 9  # a large class over the top half
+    r, c = [(0, 0), (0, side - 1), (side - 1, 0), (side - 1, side - 1)][corner]
+    labels[:3, r, c] = 40  # a one-pixel object in a corner of three views
+    labels[5] = 0  # a view of class 0 only keeps its uniform crop
+    off = pst.crop_offsets(labels, crop, np.random.default_rng(seed), focus=1.0)
+    assert off.shape == (6, 2) and (off >= 0).all() and (off <= side - crop).all()
+    crops = [labels[k, i : i + crop, j : j + crop] for k, (i, j) in enumerate(off)]
+    for k in range(5):  # every focused crop holds a pixel of the class it was centred on
+        assert (crops[k] != 0).any()
+    # focus 0 draws exactly the uniform corners the trainer drew before the option existed
+    uniform = np.random.default_rng(seed).integers(0, side - crop + 1, (6, 2))
+    np.testing.assert_array_equal(
+        pst.crop_offsets(labels, crop, np.random.default_rng(seed)), uniform
+    )
+
+
+def test_focus_crops_find_the_small_object_about_half_the_time_and_check_their_input():
+    labels = np.zeros((400, 64, 64), np.uint8)
+    labels[:, 32:, :] = 3  # a floor-like large class
+    labels[:, 2, 60] = 77  # and one pixel of a small object in each view
+    off = pst.crop_offsets(labels, 16, np.random.default_rng(0), focus=1.0)
+    held = (off[:, 0] <= 2) & (2 < off[:, 0] + 16) & (off[:, 1] <= 60) & (60 < off[:, 1] + 16)
+    assert 0.4 < held.mean() < 0.6  # one of the view's two classes, drawn uniformly
+    plain = pst.crop_offsets(labels, 16, np.random.default_rng(0), focus=0.0)
+    held0 = (plain[:, 0] <= 2) & (plain[:, 1] >= 45)
+    assert held0.mean() < 0.1
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="focus"):
+            pst.crop_offsets(labels, 16, np.random.default_rng(0), focus=bad)
+    with pytest.raises(ValueError, match="crop"):
+        pst.crop_offsets(labels, 65, np.random.default_rng(0))
+
+
 def test_registry_builds_the_seg_pointer_by_name(tmp_path):
     ps.save_checkpoint(ps.SegNet(TINY), tmp_path / "ck")
     p = registry.make_pointer("seg-pointer", checkpoint_dir=tmp_path / "ck")
