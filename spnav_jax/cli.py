@@ -425,7 +425,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
     t_gen = time.perf_counter() - t0
     reasoner = make_reasoner(args.reasoner)
     pointers = {}
-    config = _run_config(args, batch=min(args.batch, len(episodes)))
+    # No compaction: at a demo's few episodes, compiling every smaller batch size for each of
+    # the nine runs costs more than the idle lanes it saves (the same results either way;
+    # 316 s -> 223 s for the default demo, bench/README "the main job").
+    config = dataclasses.replace(
+        _run_config(args, batch=min(args.batch, len(episodes))), compact=False
+    )
     logger = _logger(args.rerun, config) if args.rerun else None
     prov = _run_meta(args, run=config)  # the code as the runs start, not as they end
     runs = _demo_runs(args.pointer, agents)
