@@ -518,6 +518,15 @@ class PointerGeometry:
         surface pixel of a sofa or a counter lifts to its front, up to a metre from the centre
         the benchmark's SpON success is measured to, while the centre rule's lifted point
         lies near it; a spill is a thin object's problem.
+      goal_object_point: the rule (``object_point``'s choices) for the pixel the navigator
+        heads for, when it differs from the answer's (None, the default: the answer pixel;
+        :attr:`PointResult.goal_uv` is then unset). The answer is scored as a pixel on the
+        object's visible mask, while SpON success is measured to its centre.
+      goal_surface_max_m: ``surface_max_m`` for the goal pixel's rule.
+      goal_area_point: the rule (``area_point``'s choices) for an area's goal pixel (None: the
+        answer pixel). The answer is scored on the area's visible floor, its near side, while
+        SpAN success is measured to the centroid of the whole area.
+      goal_area_margin_px: ``area_margin_px`` for the goal pixel's rule.
       comparison_fallback: "the closer / farther X" names two or more instances of X; when
         the argmax shows one, the others are looked for among the pixels outside it whose
         probability reaches ``fallback_threshold``, and the comparison runs over all of them.
@@ -547,20 +556,27 @@ class PointerGeometry:
     object_point: str = "centre"
     surface_band: float = 0.1
     surface_max_m: float | None = None
+    goal_object_point: str | None = None
+    goal_surface_max_m: float | None = None
+    goal_area_point: str | None = None
+    goal_area_margin_px: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.area_point not in AREA_POINTS:
-            raise ValueError(f"area_point must be one of {AREA_POINTS}, got {self.area_point!r}")
-        if self.object_point not in OBJECT_POINTS:
-            raise ValueError(
-                f"object_point must be one of {OBJECT_POINTS}, got {self.object_point!r}"
-            )
+        for name, choices in (
+            ("area_point", AREA_POINTS),
+            ("object_point", OBJECT_POINTS),
+            ("goal_area_point", (None, *AREA_POINTS)),
+            ("goal_object_point", (None, *OBJECT_POINTS)),
+        ):
+            if getattr(self, name) not in choices:
+                raise ValueError(f"{name} must be one of {choices}, got {getattr(self, name)!r}")
         if not (self.surface_band > 0 and math.isfinite(self.surface_band)):
             raise ValueError(f"surface_band must be finite and > 0, got {self.surface_band}")
-        m = self.surface_max_m
-        if m is not None and not (m > 0 and math.isfinite(m)):
-            raise ValueError(f"surface_max_m must be finite and > 0 (or None), got {m}")
-        for name in ("area_margin_px", "ring_margin_px"):
+        for name in ("surface_max_m", "goal_surface_max_m"):
+            m = getattr(self, name)
+            if m is not None and not (m > 0 and math.isfinite(m)):
+                raise ValueError(f"{name} must be finite and > 0 (or None), got {m}")
+        for name in ("area_margin_px", "ring_margin_px", "goal_area_margin_px"):
             v = getattr(self, name)
             if v is not None and not (v >= 0 and math.isfinite(v)):
                 raise ValueError(f"{name} must be finite and >= 0, got {v}")
@@ -779,15 +795,31 @@ class SegPointer:
         return max(cands, key=lambda c: c[0].pixels), False
 
     def _object_pixel(
-        self, obj: rel.SeenObject, mask: np.ndarray, xyz: np.ndarray, depth: np.ndarray
+        self,
+        obj: rel.SeenObject,
+        mask: np.ndarray,
+        xyz: np.ndarray,
+        depth: np.ndarray,
+        rule: tuple[str, float | None] | None = None,
+        memo: dict | None = None,
     ) -> tuple[int, int]:
-        """``(u, v)``: the pixel of ``mask`` (``[H, W]`` bool, non-empty) the geometry's
-        ``object_point`` rule picks (``xyz [H, W, 3]`` lifted points, ``depth [H, W]``)."""
+        """``(u, v)``: the pixel of ``mask`` (``[H, W]`` bool, non-empty) that ``rule``
+        (``(object_point, surface_max_m)``; default: the geometry's answer rule) picks
+        (``xyz [H, W, 3]`` lifted points, ``depth [H, W]``). ``memo``: the mask's interior,
+        depth band and band extent, kept for another rule on the same mask."""
         g = self.geometry
-        inner = _interior(mask) >= g.interior_px
-        if g.object_point == "surface":
-            banded = _depth_band(mask, depth, g.surface_band)  # once, for both uses
-            if g.surface_max_m is None or _band_extent(banded, xyz) <= g.surface_max_m:
+        point, max_m = (g.object_point, g.surface_max_m) if rule is None else rule
+        memo = {} if memo is None else memo
+        if "inner" not in memo:
+            memo["inner"] = _interior(mask) >= g.interior_px
+        inner = memo["inner"]
+        if point == "surface":
+            if "banded" not in memo:
+                memo["banded"] = _depth_band(mask, depth, g.surface_band)
+            banded = memo["banded"]
+            if max_m is not None and "extent" not in memo:
+                memo["extent"] = _band_extent(banded, xyz)
+            if max_m is None or memo["extent"] <= max_m:
                 return _surface_pixel(banded, inner)
         sel = inner if inner.any() else mask
         vv, uu = np.nonzero(sel)
@@ -840,9 +872,14 @@ class SegPointer:
             if pick is None:
                 return self._best_probability(logits, goal.target, rgb.shape[:2])
             obj, mask = pick
-            u, v = self._object_pixel(obj, mask, xyz, depth)
+            shared: dict = {}
+            u, v = self._object_pixel(obj, mask, xyz, depth, memo=shared)
+            goal_uv = None
+            if g.goal_object_point is not None:
+                rule = (g.goal_object_point, g.goal_surface_max_m)
+                goal_uv = self._object_pixel(obj, mask, xyz, depth, rule, shared)
             ev = self._evidence(logits, CATEGORY_ID[goal.target], mask, holds, area=False)
-            return self._result(u + 0.5, v + 0.5, mask, ev), ev
+            return self._result(u + 0.5, v + 0.5, mask, ev, goal_uv), ev
         if goal.reference is None:
             return PointResult.failed("not_found"), None
         refs = self._objects(cat, depth, xyz, valid, pose, goal.reference, 1000, logits, memo)
@@ -856,19 +893,38 @@ class SegPointer:
         )
         if not area.any():
             return PointResult.failed("not_found"), None
-        u, v = self._area_pixel(area, xyz, ref_obj, relation, pose)
+        dist = _interior(area)
+        u, v = self._area_pixel(area, xyz, ref_obj, relation, pose, dist=dist)
+        g = self.geometry
+        goal_uv = None
+        if g.goal_area_point is not None:
+            rule = (g.goal_area_point, g.goal_area_margin_px)
+            goal_uv = self._area_pixel(area, xyz, ref_obj, relation, pose, rule, dist)
         ev = self._evidence(logits, CATEGORY_ID[goal.reference], ref_mask, True, area=True)
         ev[1] = _log_share(int(area.sum()), area.shape)
-        return self._result(u + 0.5, v + 0.5, area, ev), ev
+        return self._result(u + 0.5, v + 0.5, area, ev, goal_uv), ev
 
-    def _area_pixel(self, area: np.ndarray, xyz: np.ndarray, ref, relation: str, pose):
-        """``(u, v)``: the pixel of ``area`` (``[H, W]`` bool, non-empty) the geometry's
-        ``area_point`` rule picks."""
+    def _area_pixel(
+        self,
+        area: np.ndarray,
+        xyz: np.ndarray,
+        ref,
+        relation: str,
+        pose,
+        rule: tuple[str, float] | None = None,
+        dist: np.ndarray | None = None,
+    ) -> tuple[int, int]:
+        """``(u, v)``: the pixel of ``area`` (``[H, W]`` bool, non-empty) that ``rule``
+        (``(area_point, area_margin_px)``; default: the geometry's answer rule, with the "near"
+        ring's ``ring_margin_px`` when set) picks; ``dist``: ``_interior(area)`` when known."""
         g = self.geometry
-        mode, margin = g.area_point, g.area_margin_px
-        if relation == "near" and g.ring_margin_px is not None:
+        if rule is not None:
+            mode, margin = rule
+        elif relation == "near" and g.ring_margin_px is not None:
             mode, margin = "region", g.ring_margin_px
-        dist = _interior(area)
+        else:
+            mode, margin = g.area_point, g.area_margin_px
+        dist = _interior(area) if dist is None else dist
         if mode == "interior":
             v, u = np.unravel_index(int(np.argmax(dist)), dist.shape)
             return int(u), int(v)
@@ -906,7 +962,12 @@ class SegPointer:
             ]
         )
 
-    def _result(self, u: float, v: float, mask: np.ndarray, ev: np.ndarray) -> PointResult:
+    def _result(
+        self, u: float, v: float, mask: np.ndarray, ev: np.ndarray, goal_uv=None
+    ) -> PointResult:
+        """The answer pixel ``(u, v)`` (pixel centres) and, when given, the goal pixel
+        ``goal_uv`` (integer pixel indices) as a :class:`PointResult`."""
+        goal = None if goal_uv is None else np.array(goal_uv, np.float32) + 0.5
         cal = self.calibration
         if cal is None:  # the uncalibrated score: the mask's share of a sighting's pixels
             from spnav_jax.eval.pointers import view_confidence
@@ -914,7 +975,7 @@ class SegPointer:
             conf = view_confidence(int(mask.sum()), mask.shape)
         else:
             conf = self._calibrated(ev)
-        return PointResult(np.array([[u, v]], np.float32), confidence=conf)
+        return PointResult(np.array([[u, v]], np.float32), confidence=conf, goal_uv=goal)
 
     def _calibrated(self, ev: np.ndarray) -> float:
         """The calibration's ``sigmoid(weights . evidence + bias)``."""

@@ -100,11 +100,17 @@ class PointResult:
       status: "ok", or why there is no point ("no_point", "parse_error", "not_found").
       confidence: the pointer's "goal in view" score in [0, 1]; None (the default) means 1.0
         for an ok result and 0.0 for a failed one.
+      goal_uv: ``[2]`` the pixel whose lifted point the navigator heads for, when the pointer
+        tells it apart from its answer (None, the default: ``points_uv[0]``). The answer is a
+        pixel on what the description names (what pointing accuracy scores); the goal pixel
+        may lie elsewhere on it, e.g. nearest the centre of an area whose near side is all the
+        frame shows. Only an ok result has one.
     """
 
     points_uv: np.ndarray
     status: PointStatus = "ok"
     confidence: float | None = None
+    goal_uv: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         pts = np.asarray(self.points_uv, dtype=np.float32).reshape(-1, 2)
@@ -116,6 +122,23 @@ class PointResult:
         if not 0.0 <= conf <= 1.0:
             raise ValueError(f"PointResult.confidence must lie in [0, 1], got {self.confidence}")
         object.__setattr__(self, "confidence", conf)
+        if self.goal_uv is not None:
+            g = np.asarray(self.goal_uv, dtype=np.float32)
+            if g.shape != (2,) or not np.isfinite(g).all():
+                raise ValueError(
+                    f"PointResult.goal_uv must be 2 finite numbers, got {self.goal_uv}"
+                )
+            if self.status != "ok":
+                raise ValueError(f"a PointResult with status {self.status!r} has no goal_uv")
+            object.__setattr__(self, "goal_uv", g)
+
+    @property
+    def goal_pixel(self) -> np.ndarray:
+        """``[2]`` the pixel the navigator lifts: ``goal_uv``, or the best answer
+        ``points_uv[0]``. Raises ValueError on a failed result (it has no pixel)."""
+        if not self.ok:
+            raise ValueError(f"a PointResult with status {self.status!r} has no goal pixel")
+        return self.points_uv[0] if self.goal_uv is None else self.goal_uv
 
     @classmethod
     def failed(cls, status: PointStatus) -> PointResult:

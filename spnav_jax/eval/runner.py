@@ -209,6 +209,7 @@ class EpisodeResult:
             "goal": self.goal.to_dict(),
             "point_status": self.point.status,
             "point_uv": self.point.points_uv[:1].tolist(),
+            "goal_uv": None if self.point.goal_uv is None else self.point.goal_uv.tolist(),
             "goal_xz": None if self.goal_xz is None else list(self.goal_xz),
             "positions": self.positions.tolist(),
             "actions": list(self.actions),
@@ -472,7 +473,7 @@ def _start_episode(pos: int, shared: _Shared, static: _Static, seed: int) -> tup
         raise TypeError(f"pointer returned {type(point).__name__}, expected PointResult")
     uv = np.zeros((1, 2), np.float32)
     if point.ok:
-        uv[0] = point.points_uv[0]
+        uv[0] = point.goal_pixel
     goal_world, goal_map, nav = _lift_goal_one(
         jnp.asarray(uv), jnp.asarray([point.ok]), obs.depth, env_state, offset, key, static
     )
@@ -772,7 +773,7 @@ def _repoint(
         ok[lane] = point.ok
         conf[lane] = point.confidence
         if point.ok:
-            uv[lane] = point.points_uv[0]
+            uv[lane] = point.goal_pixel
     if not points:
         return lanes
     lanes, goal = _observe(
@@ -979,6 +980,6 @@ def _log_begin(logger, run: _Running, spec: AgentSpec, scene: Scene, obs, lanes:
         scene=scene,
     )
     point = run.point
-    logger.log_goal_pixel(eid, point.points_uv[0] if point.ok else None, point.status)
+    logger.log_goal_pixel(eid, point.goal_pixel if point.ok else None, point.status)
     info = getattr(lanes.nav, "info", None)
     logger.log_step(eid, 0, _frame(obs, lanes, info, 0, -1, mcfg))

@@ -62,7 +62,8 @@ def parse_grid(specs: Sequence[str], pointer_geometry: Any = None) -> dict[str, 
     A name is a ``PlannerConfig`` field, one of :data:`RUN_FIELDS` (the map's constants, on
     ``RunConfig``) or ``pointer.FIELD``, a field of ``pointer_geometry`` (the tuned pointer's
     ``geometry`` dataclass, e.g. the seg-pointer's ``PointerGeometry``). Values are cast to the
-    type of the field's default (ints stay ints, booleans read true / false); an unknown field,
+    type of the field's default (ints stay ints, booleans read true / false, "none" reads None;
+    a field whose default is None reads a number, else the text as a name); an unknown field,
     a repeated field or a value that does not parse (or that the geometry rejects) raises
     ValueError naming it.
     """
@@ -125,6 +126,11 @@ def _cast(name: str, default: Any, text: str) -> Any:
             return text
         if text.lower() == "none":
             return None
+        if default is None:  # an optional field unset by default: a number, else a name
+            try:
+                return float(text)
+            except ValueError:
+                return text
         return float(text)
     except ValueError:
         kind = type(default).__name__

@@ -278,7 +278,7 @@ def _point(args, frame, models) -> tuple[tuple[float, float], str]:
     point = pointer(frame.rgb, goal)
     if not point.ok:
         raise CLIError(f"the pointer found no goal pixel for {goal.text!r} ({point.status})")
-    u, v = (float(c) for c in point.points_uv[0])
+    u, v = (float(c) for c in point.goal_pixel)
     return (u, v), f"{args.instruction!r} -> {goal.text!r} -> pixel {u:.1f}, {v:.1f}"
 
 

@@ -114,6 +114,46 @@ def test_plain_pointer_and_failed_pointer(tiny_episodes, small_run):
         assert r.actions == (Action.DONE,) and r.goal_xz is None and not r.metrics.success
 
 
+def test_the_navigator_lifts_the_goal_pixel_not_the_answer(tiny_episodes, small_run):
+    """A pointer whose answer is the frame's corner but whose ``goal_uv`` is the oracle's pixel
+    drives exactly as the oracle does; the record keeps both pixels."""
+    oracle = pointers.OraclePointer()
+
+    def split(rgb, goal, *, context):
+        res = oracle(rgb, goal, context=context)
+        if not res.ok:
+            return res
+        return PointResult(
+            np.array([[0.5, 0.5]]), confidence=res.confidence, goal_uv=res.points_uv[0]
+        )
+
+    spec, gt = agents.agent_spec("spnav"), _gt_reasoner(tiny_episodes)
+    split.needs_context = True
+    want = runner.run_episodes(tiny_episodes, spec, gt, oracle, small_run)
+    got = runner.run_episodes(tiny_episodes, spec, gt, split, small_run)
+    for a, b in zip(want, got, strict=True):
+        assert a.actions == b.actions and a.goal_xz == b.goal_xz
+        if b.point.ok:
+            d = b.to_dict()
+            assert d["point_uv"] == [[0.5, 0.5]]
+            assert d["goal_uv"] == a.to_dict()["point_uv"][0]
+    assert a.to_dict()["goal_uv"] is None
+
+
+def test_point_result_goal_uv_is_checked():
+    res = PointResult(np.array([[1.0, 2.0]]), goal_uv=(3, 4))
+    assert res.goal_uv.dtype == np.float32
+    np.testing.assert_array_equal(res.goal_pixel, [3.0, 4.0])
+    np.testing.assert_array_equal(PointResult(np.array([[1.0, 2.0]])).goal_pixel, [1.0, 2.0])
+    for bad in ((1.0,), (1.0, float("nan")), np.zeros((2, 2))):
+        with pytest.raises(ValueError, match="goal_uv must be 2 finite numbers"):
+            PointResult(np.array([[1.0, 2.0]]), goal_uv=bad)
+    with pytest.raises(ValueError, match="has no goal_uv"):
+        PointResult(np.zeros((0, 2)), "not_found", goal_uv=(1.0, 2.0))
+    with pytest.raises(ValueError, match="has no goal pixel"):
+        _ = PointResult.failed("not_found").goal_pixel
+
+
 def test_reasoner_mistake_counts(tiny_episodes, small_run):
     wrong = lambda instruction, categories=None: GoalDescription("object", "Toilet", None, None)  # noqa: E731
     res = runner.run_episodes(

@@ -130,10 +130,14 @@ class _Geometry:
 
     give_up: bool = True
     margin: float = 0.0
+    rule: str | None = None
+    limit: float | None = None
 
     def __post_init__(self):
         if self.margin < 0:
             raise ValueError(f"margin must be >= 0, got {self.margin}")
+        if self.rule not in (None, "near", "far"):
+            raise ValueError(f"rule must be None, near or far, got {self.rule!r}")
 
 
 class _GeometryPointer:
@@ -191,6 +195,13 @@ def test_a_tuned_pointer_needs_an_agent_name_and_a_known_name(tiny_episodes, tmp
     assert "unknown pointer 'no-such-pointer'" in capsys.readouterr().err
 
 
+def test_a_pointer_field_unset_by_default_reads_none_a_number_or_a_name():
+    grid = tune.parse_grid(["pointer.rule=none,near,far", "pointer.limit=0.5,None"], _Geometry())
+    assert grid == {"pointer.rule": (None, "near", "far"), "pointer.limit": (0.5, None)}
+    with pytest.raises(ValueError, match="rule must be None, near or far, got 'middle'"):
+        tune.parse_grid(["pointer.rule=middle"], _Geometry())
+
+
 def test_choose_counts_a_pointer_field_default_as_the_pointers_own_value():
     geometry = _Geometry(margin=12.0)  # a checkpoint's choice, not the class default 0
     own = _row(0.9, 0.8, **{"pointer.margin": 12.0})
@@ -202,7 +213,7 @@ def test_choose_counts_a_pointer_field_default_as_the_pointers_own_value():
     "spec, geometry, match",
     [
         ("pointer.margin=1", None, "no geometry dataclass"),
-        ("pointer.width=1", _Geometry(), "no field 'width'; known: give_up, margin"),
+        ("pointer.width=1", _Geometry(), "no field 'width'; known: give_up, margin, rule, limit"),
         ("pointer.margin=-1", _Geometry(), "margin must be >= 0, got -1.0"),
         ("pointer.give_up=maybe", _Geometry(), "cannot read 'maybe' as bool"),
     ],

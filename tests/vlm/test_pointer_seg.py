@@ -778,3 +778,59 @@ def test_upsample_cat_is_the_upsampled_concatenation(shape, skip):
     y, s = torch.randn(shape), torch.randn(skip)
     ref = torch.cat([torch.nn.functional.interpolate(y, size=skip[-2:], mode="nearest"), s], 1)
     assert torch.equal(ps.upsample_cat(y, s), ref)
+
+
+def test_goal_pixel_rules_leave_the_answer_alone_and_point_the_navigator_elsewhere():
+    """The answer pixel is what QA scores; the goal pixel (``PointResult.goal_uv``) is what the
+    navigator lifts. Each goal rule is the answer rule of the same name, applied apart."""
+    rgb, depth, category, cam, pose, inst = _synthetic_room()
+    ctx = PointerContext(seg=np.zeros(0), depth=depth, pose=pose, camera=cam, objects=())
+    area = GoalDescription("area", None, "in_front_of", "DiningTable", "the space in front of it")
+    ptr = _GroundTruthSeg(category)
+
+    def answer_and_goal(**kw):
+        ptr.geometry = dataclasses.replace(ps.PointerGeometry(), **kw)
+        res = ptr(rgb, area, context=ctx)
+        assert res.ok
+        return res
+
+    plain = answer_and_goal(area_point="interior")
+    assert plain.goal_uv is None
+    np.testing.assert_array_equal(plain.goal_pixel, plain.points_uv[0])
+    both = answer_and_goal(area_point="interior", goal_area_point="region")
+    np.testing.assert_array_equal(both.points_uv, plain.points_uv)  # the answer is unchanged
+    region = answer_and_goal(area_point="region")
+    np.testing.assert_array_equal(both.goal_uv, region.points_uv[0])
+    np.testing.assert_array_equal(both.goal_pixel, both.goal_uv)
+    assert not np.array_equal(both.goal_uv, both.points_uv[0])
+    margin = answer_and_goal(goal_area_point="centroid", goal_area_margin_px=3.0)
+    np.testing.assert_array_equal(
+        margin.goal_uv, answer_and_goal(area_point="centroid", area_margin_px=3.0).points_uv[0]
+    )
+    # Objects: the goal rule with its own size limit; the answer keeps the answer rule's.
+    rgb, depth, category, lamp, cam = _spilled_lamp()
+    ctx = PointerContext(seg=np.zeros(0), depth=depth, pose=(0, 0, 0), camera=cam, objects=())
+    lamp_goal = GoalDescription("object", "FloorLamp", text="the floor lamp")
+    ptr = _GroundTruthSeg(category)
+
+    def lamp_result(**kw):
+        ptr.geometry = dataclasses.replace(ps.PointerGeometry(), **kw)
+        return ptr(rgb, lamp_goal, context=ctx)
+
+    surface = lamp_result(object_point="surface", surface_band=0.3)
+    centre = lamp_result(object_point="centre")
+    split = lamp_result(
+        object_point="surface", surface_band=0.3, goal_object_point="surface",
+        goal_surface_max_m=1e-3,
+    )  # fmt: skip
+    np.testing.assert_array_equal(split.points_uv, surface.points_uv)
+    np.testing.assert_array_equal(split.goal_uv, centre.points_uv[0])
+    assert lamp_result(goal_object_point=None).goal_uv is None
+    for bad, match in (
+        ({"goal_area_point": "middle"}, "goal_area_point must be one of"),
+        ({"goal_object_point": "edge"}, "goal_object_point must be one of"),
+        ({"goal_area_margin_px": -1.0}, "goal_area_margin_px must be finite"),
+        ({"goal_surface_max_m": 0.0}, "goal_surface_max_m must be finite"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            ps.PointerGeometry(**bad)
