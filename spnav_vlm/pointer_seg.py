@@ -527,6 +527,9 @@ class PointerGeometry:
         answer pixel). The answer is scored on the area's visible floor, its near side, while
         SpAN success is measured to the centroid of the whole area.
       goal_area_margin_px: ``area_margin_px`` for the goal pixel's rule.
+      goal_ring_margin_px: ``ring_margin_px`` for the goal pixel (None: the "near" ring's goal
+        pixel follows ``goal_area_point`` as the sides' do); set, the ring's goal pixel is the
+        ``"region"`` rule's with this margin, nearest the ring's centre, i.e. the reference's.
       comparison_fallback: "the closer / farther X" names two or more instances of X; when
         the argmax shows one, the others are looked for among the pixels outside it whose
         probability reaches ``fallback_threshold``, and the comparison runs over all of them.
@@ -560,6 +563,7 @@ class PointerGeometry:
     goal_surface_max_m: float | None = None
     goal_area_point: str | None = None
     goal_area_margin_px: float = 0.0
+    goal_ring_margin_px: float | None = None
 
     def __post_init__(self) -> None:
         for name, choices in (
@@ -576,7 +580,9 @@ class PointerGeometry:
             m = getattr(self, name)
             if m is not None and not (m > 0 and math.isfinite(m)):
                 raise ValueError(f"{name} must be finite and > 0 (or None), got {m}")
-        for name in ("area_margin_px", "ring_margin_px", "goal_area_margin_px"):
+        for name in (
+            "area_margin_px", "ring_margin_px", "goal_area_margin_px", "goal_ring_margin_px"
+        ):  # fmt: skip
             v = getattr(self, name)
             if v is not None and not (v >= 0 and math.isfinite(v)):
                 raise ValueError(f"{name} must be finite and >= 0, got {v}")
@@ -897,7 +903,10 @@ class SegPointer:
         u, v = self._area_pixel(area, xyz, ref_obj, relation, pose, dist=dist)
         g = self.geometry
         goal_uv = None
-        if g.goal_area_point is not None:
+        if relation == "near" and g.goal_ring_margin_px is not None:
+            rule = ("region", g.goal_ring_margin_px)
+            goal_uv = self._area_pixel(area, xyz, ref_obj, relation, pose, rule, dist)
+        elif g.goal_area_point is not None:
             rule = (g.goal_area_point, g.goal_area_margin_px)
             goal_uv = self._area_pixel(area, xyz, ref_obj, relation, pose, rule, dist)
         ev = self._evidence(logits, CATEGORY_ID[goal.reference], ref_mask, True, area=True)

@@ -660,6 +660,20 @@ def test_ring_margin_points_at_the_near_rings_pixel_nearest_the_reference():
     assert pick(plain, side) == pick(ringed, side)
     with pytest.raises(ValueError, match="ring_margin_px must be finite"):
         ps.PointerGeometry(ring_margin_px=-1.0)
+    # goal_ring_margin_px: the same pixel as the goal pixel, the answer untouched; the sides'
+    # goal pixels follow goal_area_point.
+    split = dataclasses.replace(plain, goal_ring_margin_px=2.0, goal_area_point="interior")
+    ptr = _GroundTruthSeg(category)
+    ptr.geometry = split
+    res = ptr(rgb, near, context=ctx)
+    assert tuple(int(c) for c in res.points_uv[0]) == (u0, v0)
+    assert tuple(int(c) for c in res.goal_uv) == (u1, v1)
+    res = ptr(rgb, side, context=ctx)
+    interior = dataclasses.replace(plain, area_point="interior")
+    assert tuple(int(c) for c in res.goal_uv) == pick(interior, side)
+    assert tuple(int(c) for c in res.points_uv[0]) == pick(plain, side)
+    with pytest.raises(ValueError, match="goal_ring_margin_px must be finite"):
+        ps.PointerGeometry(goal_ring_margin_px=float("nan"))
 
 
 def _spilled_lamp():
