@@ -75,6 +75,7 @@ HEIGHT_SCALE_M = 1.5
 FLOOR_MAX_M = 0.05
 AREA_POINTS = ("interior", "centroid", "region")
 OBJECT_POINTS = ("centre", "surface")
+AREA_FALLBACKS = ("next", "nearest")
 AREA_CELL_M = 0.05
 
 
@@ -530,6 +531,11 @@ class PointerGeometry:
       goal_ring_margin_px: ``ring_margin_px`` for the goal pixel (None: the "near" ring's goal
         pixel follows ``goal_area_point`` as the sides' do); set, the ring's goal pixel is the
         ``"region"`` rule's with this margin, nearest the ring's centre, i.e. the reference's.
+      area_fallback: when the area around the largest instance of the reference shows no
+        visible floor (its estimated box from a partial mask puts the area out of sight, or
+        behind the reference itself): None, not found; ``"next"``, the next largest instance
+        whose area does show floor; ``"nearest"``, the visible floor nearest the centroid of
+        the largest instance's whole rule region (within one 5 cm cell of the nearest).
       comparison_fallback: "the closer / farther X" names two or more instances of X; when
         the argmax shows one, the others are looked for among the pixels outside it whose
         probability reaches ``fallback_threshold``, and the comparison runs over all of them.
@@ -564,6 +570,7 @@ class PointerGeometry:
     goal_area_point: str | None = None
     goal_area_margin_px: float = 0.0
     goal_ring_margin_px: float | None = None
+    area_fallback: str | None = None
 
     def __post_init__(self) -> None:
         for name, choices in (
@@ -571,6 +578,7 @@ class PointerGeometry:
             ("object_point", OBJECT_POINTS),
             ("goal_area_point", (None, *AREA_POINTS)),
             ("goal_object_point", (None, *OBJECT_POINTS)),
+            ("area_fallback", (None, *AREA_FALLBACKS)),
         ):
             if getattr(self, name) not in choices:
                 raise ValueError(f"{name} must be one of {choices}, got {getattr(self, name)!r}")
@@ -891,14 +899,12 @@ class SegPointer:
         refs = self._objects(cat, depth, xyz, valid, pose, goal.reference, 1000, logits, memo)
         if not refs:
             return PointResult.failed("not_found"), None
-        ref_obj, ref_mask = max(refs, key=lambda c: c[0].pixels)
         relation = goal.relation if goal.relation in rel.AREA_RELATIONS else "near"
         floor = valid & (cat == 0) & (np.abs(xyz[..., 1]) < FLOOR_MAX_M)
-        area = floor & rel.area_mask(
-            xyz[..., [0, 2]], ref_obj, relation, pose, self.geometry.relation
-        )
-        if not area.any():
+        found = self._area(refs, floor, xyz, relation, pose)
+        if found is None:
             return PointResult.failed("not_found"), None
+        (ref_obj, ref_mask), area = found
         dist = _interior(area)
         u, v = self._area_pixel(area, xyz, ref_obj, relation, pose, dist=dist)
         g = self.geometry
@@ -912,6 +918,28 @@ class SegPointer:
         ev = self._evidence(logits, CATEGORY_ID[goal.reference], ref_mask, True, area=True)
         ev[1] = _log_share(int(area.sum()), area.shape)
         return self._result(u + 0.5, v + 0.5, area, ev, goal_uv), ev
+
+    def _area(self, refs, floor: np.ndarray, xyz: np.ndarray, relation: str, pose):
+        """``((SeenObject, mask), area[H, W] bool)`` for the largest reference instance in
+        ``refs`` whose ``relation`` area shows visible ``floor``, or None. The geometry's
+        ``area_fallback`` says what happens when the largest one's area shows none."""
+        cfg = self.geometry.relation
+        ordered = sorted(refs, key=lambda c: -c[0].pixels)
+        for i, ref in enumerate(ordered):
+            area = floor & rel.area_mask(xyz[..., [0, 2]], ref[0], relation, pose, cfg)
+            if area.any():
+                return ref, area
+            if self.geometry.area_fallback == "nearest" and i == 0 and floor.any():
+                # The visible floor nearest the rule region's centroid stands in for the area.
+                centre = _region_centroid(ref[0], relation, pose, cfg)
+                vv, uu = np.nonzero(floor)
+                d = np.hypot(xyz[vv, uu, 0] - centre[0], xyz[vv, uu, 2] - centre[1])
+                near = np.zeros_like(floor)
+                near[vv, uu] = d <= d.min() + AREA_CELL_M
+                return ref, near
+            if self.geometry.area_fallback != "next":
+                return None
+        return None
 
     def _area_pixel(
         self,

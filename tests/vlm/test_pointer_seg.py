@@ -848,3 +848,35 @@ def test_goal_pixel_rules_leave_the_answer_alone_and_point_the_navigator_elsewhe
     ):
         with pytest.raises(ValueError, match=match):
             ps.PointerGeometry(**bad)
+
+
+def test_area_fallback_when_the_largest_references_area_shows_no_floor():
+    rgb, depth, category, cam, pose, inst = _synthetic_room()
+    xyz, valid = ps.lift(depth, cam, pose)
+    cfg = ps.PointerGeometry().relation
+    chairs = [
+        (ps.seen_from_mask(inst == i, xyz, pose, "Chair", i), inst == i) for i in (1, 2)
+    ]  # fmt: skip
+    big, small = sorted(chairs, key=lambda c: -c[0].pixels)
+    floor = valid & (category == 0)
+    hidden = rel.area_mask(xyz[..., [0, 2]], big[0], "in_front_of", pose, cfg)
+    floor_seen = floor & ~hidden  # the largest chair's area is out of sight
+    ptr = _GroundTruthSeg(category)
+    for mode in (None, "next", "nearest"):
+        ptr.geometry = ps.PointerGeometry(area_fallback=mode)
+        assert ptr._area(chairs, floor, xyz, "in_front_of", pose)[0][0] is big[0]
+    ptr.geometry = ps.PointerGeometry()
+    assert ptr._area(chairs, floor_seen, xyz, "in_front_of", pose) is None
+    ptr.geometry = ps.PointerGeometry(area_fallback="next")
+    ref, area = ptr._area(chairs, floor_seen, xyz, "in_front_of", pose)
+    assert ref[0] is small[0]
+    want = floor_seen & rel.area_mask(xyz[..., [0, 2]], small[0], "in_front_of", pose, cfg)
+    np.testing.assert_array_equal(area, want)
+    ptr.geometry = ps.PointerGeometry(area_fallback="nearest")
+    ref, area = ptr._area(chairs, floor_seen, xyz, "in_front_of", pose)
+    assert ref[0] is big[0] and area.any() and not (area & ~floor_seen).any()
+    centre = ps._region_centroid(big[0], "in_front_of", pose, cfg)
+    d = np.hypot(xyz[..., 0] - centre[0], xyz[..., 2] - centre[1])
+    assert d[area].max() <= d[floor_seen].min() + ps.AREA_CELL_M + 1e-9
+    with pytest.raises(ValueError, match="area_fallback must be one of"):
+        ps.PointerGeometry(area_fallback="any")
