@@ -122,10 +122,10 @@ def _cast(name: str, default: Any, text: str) -> Any:
             return text.lower() == "true"
         if isinstance(default, int):
             return int(text)
+        if text.lower() == "none":  # an optional field's "unset", whatever its value now
+            return None
         if isinstance(default, str):
             return text
-        if text.lower() == "none":
-            return None
         if default is None:  # an optional field unset by default: a number, else a name
             try:
                 return float(text)

@@ -200,6 +200,9 @@ def test_a_pointer_field_unset_by_default_reads_none_a_number_or_a_name():
     assert grid == {"pointer.rule": (None, "near", "far"), "pointer.limit": (0.5, None)}
     with pytest.raises(ValueError, match="rule must be None, near or far, got 'middle'"):
         tune.parse_grid(["pointer.rule=middle"], _Geometry())
+    # A checkpoint that sets the field: "none" still reads None.
+    grid = tune.parse_grid(["pointer.rule=none,near"], _Geometry(rule="far"))
+    assert grid == {"pointer.rule": (None, "near")}
 
 
 def test_choose_counts_a_pointer_field_default_as_the_pointers_own_value():
