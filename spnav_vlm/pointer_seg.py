@@ -908,12 +908,13 @@ class SegPointer:
         dist = _interior(area)
         u, v = self._area_pixel(area, xyz, ref_obj, relation, pose, dist=dist)
         g = self.geometry
-        goal_uv = None
+        rule = None
         if relation == "near" and g.goal_ring_margin_px is not None:
             rule = ("region", g.goal_ring_margin_px)
-            goal_uv = self._area_pixel(area, xyz, ref_obj, relation, pose, rule, dist)
         elif g.goal_area_point is not None:
             rule = (g.goal_area_point, g.goal_area_margin_px)
+        goal_uv = None
+        if rule is not None:
             goal_uv = self._area_pixel(area, xyz, ref_obj, relation, pose, rule, dist)
         ev = self._evidence(logits, CATEGORY_ID[goal.reference], ref_mask, True, area=True)
         ev[1] = _log_share(int(area.sum()), area.shape)
