@@ -637,7 +637,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="spnav, map-to-action, direct-and-avoid, random, no-reasoning; for goals out of "
         "view: explore (frontiers + value map, then Map-to-Action), frontier (nearest frontier "
         "only), spnav-repoint (points again every 5 steps, the confidence-weighted mean of the "
-        "estimates), spnav-repoint-max (the same, keeping the most confident estimate), pointnav",
+        "estimates), spnav-repoint-max (the same, keeping the most confident estimate), "
+        "spnav-arrival (points once more 1.5 m before the goal point, keeping an estimate "
+        "within 0.75 m of it), pointnav",
     )
     ev.add_argument(
         "--pointer",

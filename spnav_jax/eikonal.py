@@ -64,6 +64,7 @@ __all__ = [
     "DistanceInfo",
     "distance",
     "distance_sweep",
+    "distance_sweep_warm",
     "distance_jacobi",
     "distance_skfmm",
     "default_backend",
@@ -208,21 +209,33 @@ def _box(mask_rows: jax.Array, mask_cols: jax.Array, h: int, w: int):
     )
 
 
-def _sweep_cells(trav: jax.Array, goal: jax.Array, init: jax.Array, max_sweeps: int):
+def _sweep_cells(
+    trav: jax.Array,
+    goal: jax.Array,
+    init: jax.Array,
+    max_sweeps: int,
+    active: jax.Array | None = None,
+):
     """Fast sweeping in cell units from ``init`` at the goal cells: (dist, converged, sweeps).
 
     ``[H, W]`` inputs solve one map. ``[M, H, W]`` inputs solve M maps interleaved, as one
     problem: every step updates the same diagonal of all M, the dirty box is their union and
     the solve runs until none changes (the fixed point of each is the same as alone; the
     reported convergence flag and sweep count are the group's).
+
+    ``active`` (same shape, bool; default the traversable goal cells): the first sweep's dirty
+    box. Every cell outside it must already be at its update's fixed point given its
+    neighbours' initial values (true of the default: only cells next to a source can change
+    first). A warm start (:func:`_warm_inputs`) passes the cells it invalidated.
     """
     h, w = trav.shape[-2:]
     src = goal & trav
     f0 = _skew(jnp.where(src, init, jnp.inf).astype(jnp.float32), jnp.inf)
     trav_a = _skew(trav, False)
     trav_b = _flip_layout(trav_a, h, w, False)
-    any_src_cells = jnp.any(src, axis=0) if src.ndim == 3 else src
-    box0 = _box(jnp.any(any_src_cells, axis=1), jnp.any(any_src_cells, axis=0), h, w)
+    first = src if active is None else active | src
+    any_first = jnp.any(first, axis=0) if first.ndim == 3 else first
+    box0 = _box(jnp.any(any_first, axis=1), jnp.any(any_first, axis=0), h, w)
 
     def body(c):
         f, n, box, _, layout = c
@@ -278,7 +291,7 @@ def group_size(h: int, w: int) -> int:
     return max(1, min(GROUP_SIZE, GROUP_BYTES // per_map))
 
 
-def _sweep_groups(trav, goal, init, *, max_sweeps: int):
+def _sweep_groups(trav, goal, init, active, *, max_sweeps: int):
     """``[B, H, W]`` maps solved as a ``lax.map`` over interleaved groups of :func:`group_size`.
 
     The batch is padded to a multiple of the group size with empty maps (no source: they add
@@ -291,14 +304,15 @@ def _sweep_groups(trav, goal, init, *, max_sweeps: int):
         trav = jnp.concatenate([trav, jnp.zeros((pad, h, w), trav.dtype)])
         goal = jnp.concatenate([goal, jnp.zeros((pad, h, w), goal.dtype)])
         init = jnp.concatenate([init, jnp.zeros((pad, h, w), init.dtype)])
-    grouped = [x.reshape((-1, m, h, w)) for x in (trav, goal, init)]
+        active = jnp.concatenate([active, jnp.zeros((pad, h, w), active.dtype)])
+    grouped = [x.reshape((-1, m, h, w)) for x in (trav, goal, init, active)]
 
     def solve(x):
-        t, g, v = (a[0] for a in x) if m == 1 else x
+        t, g, v, a = (y[0] for y in x) if m == 1 else x
         # A group without any source (e.g. episodes that reuse a field) skips even the layout.
         return jax.lax.cond(
             jnp.any(t & g),
-            lambda: _sweep_cells(t, g, v, max_sweeps),
+            lambda: _sweep_cells(t, g, v, max_sweeps, a),
             lambda: (jnp.full(t.shape, jnp.inf, jnp.float32), jnp.bool_(True), jnp.int32(0)),
         )
 
@@ -360,6 +374,11 @@ def distance_sweep(
       ``jax.vmap`` the batch runs as a ``lax.map`` of this solver.
     """
     trav, goal, init = _check_single(traversable, goal, source_values, cell_size)
+    return _sweep_solve(trav, goal, init, goal & trav, cell_size, max_iters, return_info)
+
+
+def _sweep_solve(trav, goal, init, active, cell_size, max_iters, return_info):
+    """:func:`distance_sweep` after its checks, with the first sweep's ``active`` cells."""
     h, w = trav.shape
     iters = _default_iters(h, w, "sweep") if max_iters is None else int(max_iters)
     if iters < 1:
@@ -367,8 +386,8 @@ def distance_sweep(
     max_sweeps = 4 * iters
 
     @jax.custom_batching.custom_vmap
-    def solve(t, g, v):
-        return _sweep_cells(t, g, v, max_sweeps)
+    def solve(t, g, v, a):
+        return _sweep_cells(t, g, v, max_sweeps, a)
 
     @solve.def_vmap
     def _solve_vmap(axis_size, in_batched, *args):
@@ -378,11 +397,72 @@ def distance_sweep(
         ]
         return _sweep_groups(*args, max_sweeps=max_sweeps), (True, True, True)
 
-    cells, converged, sweeps = solve(trav, goal, init)
+    cells, converged, sweeps = solve(trav, goal, init, active)
     dist = cells * jnp.asarray(cell_size, jnp.float32)
     if return_info:
         return dist, DistanceInfo(converged, sweeps)
     return dist
+
+
+def _warm_inputs(trav, src, init, prev_cells, prev_trav):
+    """A warm start's sources, their values and the first sweep's cells (cell units).
+
+    When obstacles were only added (no cell of ``trav`` outside ``prev_trav``) and
+    ``prev_cells`` is the fixed point on ``prev_trav`` from the same sources, every cell whose
+    previous value is below ``d0``, the smallest previous value of a newly blocked cell, keeps
+    it: an upwind update reads only neighbours with smaller values, none of which changed. Those
+    cells become sources at their values, the other reachable ones start again from +inf (an
+    upper bound, from which sweeping descends to the fixed point) and are the first sweep's
+    cells. Cells that were unreachable stay so. Otherwise: the cold solve's inputs.
+    Returns ``(sources, values, active, warm)``.
+    """
+    warm = ~jnp.any(trav & ~prev_trav)
+    d0 = jnp.min(jnp.where(prev_trav & ~trav, prev_cells, jnp.inf))
+    keep = trav & (prev_cells < d0) & warm
+    redo = trav & ~keep & jnp.isfinite(prev_cells) & warm
+    sources = src | keep
+    values = jnp.where(keep, jnp.minimum(prev_cells, jnp.where(src, init, jnp.inf)), init)
+    active = jnp.where(warm, redo, src & trav)
+    return sources, values, active, warm
+
+
+def distance_sweep_warm(
+    traversable: jax.Array,
+    goal: jax.Array,
+    cell_size,
+    previous: jax.Array,
+    previous_traversable: jax.Array,
+    max_iters: int | None = None,
+    return_info: bool = False,
+    source_values: jax.Array | None = None,
+):
+    """:func:`distance_sweep` started from a previous field: an exact replan after obstacles
+    were added; pure and jittable (a vmap runs as :func:`distance_sweep`'s does).
+
+    Args:
+      traversable, goal, cell_size, max_iters, return_info, source_values: as for
+        :func:`distance_sweep`; ``goal`` and ``source_values`` must be those of the previous
+        solve (a goal cell that is now blocked simply drops out).
+      previous: ``[H, W]`` float32 metres, the converged field of the previous solve.
+      previous_traversable: ``[H, W]`` bool, the grid it was solved on.
+
+    Returns:
+      What :func:`distance_sweep` returns for these inputs (within float32 rounding of the
+      metres-to-cells conversion of the kept values). When no cell became traversable, only the
+      cells at least as far as the nearest newly blocked cell are solved again; otherwise (or
+      with a non-converged ``previous``: pass ``+inf`` then) it is a cold solve.
+    """
+    trav, goal, init = _check_single(traversable, goal, source_values, cell_size)
+    prev = jnp.asarray(previous, jnp.float32)
+    prev_trav = jnp.asarray(previous_traversable).astype(jnp.bool_)
+    if prev.shape != trav.shape or prev_trav.shape != trav.shape:
+        raise ValueError(
+            f"previous {prev.shape} and previous_traversable {prev_trav.shape} must have the "
+            f"map's shape {trav.shape}"
+        )
+    prev_cells = prev / jnp.asarray(cell_size, jnp.float32)
+    sources, values, active, _ = _warm_inputs(trav, goal & trav, init, prev_cells, prev_trav)
+    return _sweep_solve(trav, sources, values, active, cell_size, max_iters, return_info)
 
 
 def _jacobi_cells(trav: jax.Array, goal: jax.Array, init: jax.Array, max_steps: int):

@@ -149,6 +149,73 @@ def test_source_values_offset_the_field():
     np.testing.assert_allclose(off[f], base[f] + 0.7, atol=1e-5)
 
 
+_warm = jax.jit(lambda t, g, p, pt, v: eikonal.distance_sweep_warm(t, g, H, p, pt, None, True, v))
+_cold = jax.jit(lambda t, g, v: eikonal.distance_sweep(t, g, H, None, True, v))
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    st.integers(0, 2**31 - 1),
+    st.lists(st.tuples(st.integers(0, 63), st.integers(0, 63), st.integers(1, 12)), max_size=4),
+    st.booleans(),
+    st.booleans(),
+)
+def test_warm_start_equals_a_cold_solve(seed, blocks, snapped, open_one):
+    """Added obstacles (rectangles, possibly over the goal or walling a room off): the warm
+    solve from the previous field equals a cold solve; a cell that became traversable (an
+    obstacle cell opened) makes it a cold solve, equal too."""
+    trav, goal = indoor_map(64, seed % 50)
+    rng = np.random.default_rng(seed)
+    values = jnp.zeros(trav.shape)
+    if snapped:  # sources offset by their distance to a point, as the planner snaps a goal
+        goal = np.zeros_like(goal)
+        r, c = np.argwhere(trav)[rng.integers(trav.sum())]
+        rr, cc = np.mgrid[:64, :64]
+        dist = np.hypot(rr - r, cc - c)
+        goal = trav & (dist <= 6)
+        values = jnp.asarray(4.0 * H * dist, jnp.float32)
+    prev, info = _cold(trav, goal, values)
+    assert bool(info.converged)
+    new = trav.copy()
+    for r, c, k in blocks:
+        new[r : r + k, c : c + 2 * k] = False
+    if open_one:
+        r, c = np.argwhere(~trav)[rng.integers((~trav).sum())]
+        new[r, c] = True
+    want, _ = _cold(new, goal, values)
+    got, ginfo = _warm(new, goal, prev, trav, values)
+    want, got = np.asarray(want), np.asarray(got)
+    np.testing.assert_array_equal(np.isfinite(got), np.isfinite(want))
+    fin = np.isfinite(want)
+    if fin.any():
+        assert np.abs(got[fin] - want[fin]).max() <= 1e-5 + 1e-6 * want[fin].max()
+    assert bool(ginfo.converged)
+
+
+def test_warm_start_keeps_what_is_nearer_than_the_new_obstacle_and_batches():
+    trav, goal = indoor_map(64, 4)
+    prev = np.asarray(_cold(trav, goal, jnp.zeros(trav.shape))[0])
+    new = trav.copy()
+    far = np.unravel_index(np.argmax(np.where(np.isfinite(prev), prev, -1)), prev.shape)
+    new[far[0] - 1 : far[0] + 2, far[1] - 1 : far[1] + 2] = False  # near the farthest cell
+    got, info = _warm(new, goal, prev, trav, jnp.zeros(trav.shape))
+    d0 = prev[trav & ~new].min()
+    keep = new & (prev < d0)
+    assert keep.sum() > 0.8 * np.isfinite(prev).sum()
+    np.testing.assert_array_equal(np.asarray(got)[keep], prev[keep])
+    cold_info = _cold(new, goal, jnp.zeros(trav.shape))[1]
+    assert int(info.iterations) < int(cold_info.iterations)
+    # under vmap (the planner's batch): the same fields as one at a time, warm and cold lanes
+    prevs = np.stack([prev, np.full_like(prev, np.inf)])
+    vm = jax.vmap(lambda p: eikonal.distance_sweep_warm(new, goal, H, p, trav))(prevs)
+    np.testing.assert_array_equal(np.asarray(vm[0]), np.asarray(got))
+    np.testing.assert_array_equal(
+        np.asarray(vm[1]), np.asarray(eikonal.distance_sweep(new, goal, H))
+    )
+    with pytest.raises(ValueError, match="previous"):
+        eikonal.distance_sweep_warm(new, goal, H, prev[:10], trav)
+
+
 # ----------------------------------------------------------------------------- batching
 def test_batched_threads_vmap_and_loop_agree():
     pairs = [indoor_map(64, s) for s in range(6)]

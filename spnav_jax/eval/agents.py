@@ -64,6 +64,12 @@ AGENTS: dict[str, AgentSpec] = {
         "SpNav (pointing again, most confident)",
         navigator=MapToAction(repoint_every=5, repoint_fusion="max"),
     ),
+    # Points once more on arrival (1.5 m from the goal point), keeping a new estimate within
+    # 0.75 m of the old: chosen on val (spnav tune, docs/pointers.md); not the default.
+    "spnav-arrival": AgentSpec(
+        "SpNav (pointing again on arrival)",
+        navigator=MapToAction(refine_radius_m=1.5, refine_gate_m=0.75),
+    ),
 }
 
 

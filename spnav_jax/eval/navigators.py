@@ -67,12 +67,18 @@ class MapToActionState(NamedTuple):
         ``repoint_fusion="mean"``: the sum of the confidences and the confidence-weighted sums
         of x and z of the goal estimates so far; ``"max"``: the best confidence so far and its
         estimate's x and z.
+      refines: int32 pointings on arrival left (``refine_radius_m`` set), None otherwise.
+      point_due: bool, the navigator asks the runner to point at the frame its last action
+        rendered (``refine_radius_m`` set: it has just come within that radius of its goal
+        point), None without ``refine_radius_m``.
     """
 
     plan: planner_lib.PlannerState
     goal: NavGoal
     info: planner_lib.PlanInfo
     belief: jax.Array | None = None
+    refines: jax.Array | None = None
+    point_due: jax.Array | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,12 +94,25 @@ class MapToAction:
       repoint_fusion: how: ``"mean"``, the confidence-weighted mean of the valid estimates;
         ``"max"``, the most confident valid estimate so far (ties keep the earlier one), which
         does not average two different objects into a point between them.
+      refine_radius_m: None points once (or every ``repoint_every`` steps). A distance: the
+        first time the agent comes within it of its goal point (Euclidean, before the step's
+        action), it asks the runner to point at the frame that action renders
+        (``MapToActionState.point_due``), and a valid new estimate replaces the goal: seen from
+        nearer, an object or an area shows more of itself than on the first frame. Must exceed
+        the planner's stop radius, or the agent would stop first. Not with ``repoint_every``.
+      refine_gate_m: a new estimate farther than this from the current goal point is ignored
+        (another object seen on arrival); None accepts any valid one.
+      refine_times: how many pointings on arrival: after each accepted one the radius applies
+        again to the new goal point.
     """
 
     planner: planner_lib.PlannerConfig | None = None
     name: str = "map-to-action"
     repoint_every: int = 0
     repoint_fusion: str = "mean"
+    refine_radius_m: float | None = None
+    refine_gate_m: float | None = None
+    refine_times: int = 1
 
     def __post_init__(self) -> None:
         v = self.repoint_every
@@ -101,6 +120,33 @@ class MapToAction:
             raise ValueError(f"repoint_every must be a non-negative integer, got {v!r}")
         if self.repoint_fusion not in ("mean", "max"):
             raise ValueError(f"repoint_fusion must be 'mean' or 'max', got {self.repoint_fusion!r}")
+        for name in ("refine_radius_m", "refine_gate_m"):
+            x = getattr(self, name)
+            if x is not None and (isinstance(x, bool) or not math.isfinite(x) or x <= 0):
+                raise ValueError(f"{name} must be a positive finite number or None, got {x!r}")
+        t = self.refine_times
+        if isinstance(t, bool) or int(t) != t or t < 1:
+            raise ValueError(f"refine_times must be a positive integer, got {t!r}")
+        if self.refine_radius_m is not None and v:
+            raise ValueError(
+                "refine_radius_m (point on arrival) and repoint_every (point every k steps) "
+                "are two ways of pointing again: choose one"
+            )
+        if self.refine_radius_m is not None and self.planner is not None:
+            self._check_refine_radius(self.planner)
+
+    def _check_refine_radius(self, planner: planner_lib.PlannerConfig) -> None:
+        stop = max(planner.stop_radius_m, planner.snapped_stop_radius_m)
+        if self.refine_radius_m <= stop:
+            raise ValueError(
+                f"refine_radius_m={self.refine_radius_m!r} must exceed the planner's stop radius "
+                f"({stop} m), or the agent stops before it points again"
+            )
+
+    @property
+    def asks_points(self) -> bool:
+        """Whether the runner must watch ``point_due`` (pointing on arrival)."""
+        return self.refine_radius_m is not None
 
     def bind_map(self, map_config: mapping.MapConfig) -> MapToAction:
         """This navigator on ``map_config`` (ValueError if its planner names another map)."""
@@ -120,7 +166,11 @@ class MapToAction:
         zf, zi, zb = jnp.float32(0.0), jnp.int32(0), jnp.bool_(False)
         info = planner_lib.PlanInfo(zi, goal.x, goal.z, zf, zf, zf, zb, zb, zb)
         belief = jnp.zeros((3,), jnp.float32) if self.repoint_every else None
-        return MapToActionState(planner_lib.init_planner(self._config()), goal, info, belief)
+        refines = point_due = None
+        if self.asks_points:
+            refines, point_due = jnp.int32(self.refine_times), zb
+        plan = planner_lib.init_planner(self._config())
+        return MapToActionState(plan, goal, info, belief, refines, point_due)
 
     def observe_goal(
         self,
@@ -135,6 +185,8 @@ class MapToAction:
         (``"max"``) of the valid estimates so far, the first frame's included; with none valid
         yet it stays as it was."""
         del reference_confidence, obs
+        if self.asks_points:
+            return self._refine(state, goal)
         if state.belief is None:
             raise ValueError("observe_goal needs MapToAction(repoint_every > 0)")
         w = jnp.where(goal.valid, jnp.asarray(confidence, jnp.float32), 0.0)
@@ -160,6 +212,31 @@ class MapToAction:
         )
         return state._replace(goal=fused, belief=belief)
 
+    def _refine(self, state: MapToActionState, goal: NavGoal) -> MapToActionState:
+        """Pointing on arrival: a valid estimate within the gate replaces the goal point (and
+        restarts the no-progress rule, which measured progress to the old point)."""
+        near = jnp.bool_(True)
+        if self.refine_gate_m is not None:
+            gap = jnp.hypot(goal.x - state.goal.x, goal.z - state.goal.z)
+            near = gap <= jnp.float32(self.refine_gate_m)
+        take = goal.valid & state.goal.valid & near
+        new_goal = NavGoal(
+            jnp.where(take, goal.x, state.goal.x),
+            jnp.where(take, goal.z, state.goal.z),
+            state.goal.valid,
+            state.goal.status,
+        )
+        plan = state.plan._replace(
+            best_euclid=jnp.where(take, jnp.float32(jnp.inf), state.plan.best_euclid),
+            stall=jnp.where(take, jnp.int32(0), state.plan.stall),
+        )
+        return state._replace(
+            plan=plan,
+            goal=new_goal,
+            refines=jnp.maximum(state.refines - 1, 0).astype(jnp.int32),
+            point_due=jnp.bool_(False),
+        )
+
     def step(
         self, state: MapToActionState, obs: NavObs
     ) -> tuple[jax.Array, MapToActionState, planner_lib.PlanInfo]:
@@ -177,10 +254,18 @@ class MapToAction:
         )
         return self._out(action, plan, info, states)
 
-    @staticmethod
-    def _out(action, plan, info, state: MapToActionState):
+    def _out(self, action, plan, info, state: MapToActionState):
         action = jnp.where(state.goal.valid, action, DONE).astype(jnp.int32)
-        return action, MapToActionState(plan, state.goal, info, state.belief), info
+        point_due = state.point_due
+        if self.asks_points:
+            point_due = (
+                (state.refines > 0)
+                & state.goal.valid
+                & (info.euclidean_m < jnp.float32(self.refine_radius_m))
+                & (action != DONE)
+            )
+        new = MapToActionState(plan, state.goal, info, state.belief, state.refines, point_due)
+        return action, new, info
 
 
 # -- Direct-and-Avoid ---------------------------------------------------------------------------

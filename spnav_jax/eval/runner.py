@@ -567,6 +567,7 @@ def _run_group(b: int, shared: _Shared, static: _Static, config: RunConfig) -> N
     """One lane group: start, step, record, finish until no episode is left."""
     buckets = _buckets(b, config.min_bucket) if config.compact else [b]
     every = _repoint_every(static.spec)
+    asks = _asks_points(static.spec)
     while True:
         first = [p for p in (shared.next_episode() for _ in range(b)) if p is not None]
         if not first:
@@ -597,7 +598,7 @@ def _run_group(b: int, shared: _Shared, static: _Static, config: RunConfig) -> N
                 done = np.asarray(lanes.env.done)
             lanes, action, obs, info = _step(lanes, static)
             _record(lanes, runs, done, action, obs, info, shared, static, config)
-            if every:
+            if every or asks:
                 lanes = _repoint_due(lanes, runs, obs, shared, static, every)
 
 
@@ -669,6 +670,11 @@ class RepointRecord(NamedTuple):
 def _repoint_every(spec: AgentSpec) -> int:
     """How often the navigator wants the current frame pointed at (0: only the first frame)."""
     return int(getattr(spec.navigator, "repoint_every", 0) or 0)
+
+
+def _asks_points(spec: AgentSpec) -> bool:
+    """Whether the navigator asks for pointings itself (a ``point_due`` flag in its state)."""
+    return bool(getattr(spec.navigator, "asks_points", False))
 
 
 @functools.partial(jax.jit, static_argnames=("static",), donate_argnums=(0,))
@@ -809,12 +815,15 @@ def _repoint_due(
     static: _Static,
     every: int,
 ) -> Lanes:
-    """Stage 3b after a step: the running lanes whose step count is a multiple of ``every``."""
+    """Stage 3b after a step: the running lanes whose step count is a multiple of ``every``
+    (0: none), and those whose navigator state asks for a pointing (``point_due``)."""
     done = np.asarray(lanes.env.done)
+    due = getattr(lanes.nav, "point_due", None)
+    due = np.zeros(len(runs), bool) if due is None else np.asarray(due)
     todo = [
         i
         for i, r in enumerate(runs)
-        if r is not None and not done[i] and len(r.actions) % every == 0
+        if r is not None and not done[i] and ((every and len(r.actions) % every == 0) or due[i])
     ]
     return _repoint(lanes, runs, todo, obs, shared, static) if todo else lanes
 

@@ -53,6 +53,13 @@ _RUN_FIELDS = {f.name: f for f in dataclasses.fields(runner.RunConfig) if f.name
 _FIELDS = _PLANNER_FIELDS | _RUN_FIELDS
 # A grid name "pointer.X" sets field X of the pointer's ``geometry`` (a dataclass).
 POINTER_PREFIX = "pointer."
+# A grid name "navigator.X" sets field X of Map-to-Action (e.g. its pointing on arrival).
+NAVIGATOR_PREFIX = "navigator."
+_NAVIGATOR_FIELDS = {
+    NAVIGATOR_PREFIX + f.name: f
+    for f in dataclasses.fields(MapToAction)
+    if f.name not in ("planner", "name")
+}
 ORACLE_AGENT = "Map-to-Action on the OraclePointer's goal points"
 
 
@@ -60,8 +67,10 @@ def parse_grid(specs: Sequence[str], pointer_geometry: Any = None) -> dict[str, 
     """``["stop_radius_m=0.5,0.75", ...]`` -> ``{"stop_radius_m": (0.5, 0.75), ...}``.
 
     A name is a ``PlannerConfig`` field, one of :data:`RUN_FIELDS` (the map's constants, on
-    ``RunConfig``) or ``pointer.FIELD``, a field of ``pointer_geometry`` (the tuned pointer's
-    ``geometry`` dataclass, e.g. the seg-pointer's ``PointerGeometry``). Values are cast to the
+    ``RunConfig``), ``navigator.FIELD`` (a :class:`MapToAction` field other than its planner,
+    e.g. ``navigator.refine_radius_m``) or ``pointer.FIELD``, a field of ``pointer_geometry``
+    (the tuned pointer's ``geometry`` dataclass, e.g. the seg-pointer's ``PointerGeometry``).
+    Values are cast to the
     type of the field's default (ints stay ints, booleans read true / false, "none" reads None;
     a field whose default is None reads a number, else the text as a name); an unknown field,
     a repeated field or a value that does not parse (or that the geometry rejects) raises
@@ -79,12 +88,22 @@ def parse_grid(specs: Sequence[str], pointer_geometry: Any = None) -> dict[str, 
             default = _pointer_default(name, spec, pointer_geometry)
         elif name in _FIELDS:
             default = _FIELDS[name].default
+        elif name in _NAVIGATOR_FIELDS:
+            default = _NAVIGATOR_FIELDS[name].default
         else:
             raise ValueError(
-                f"--grid {spec!r}: {name!r} is not a PlannerConfig field, one of {RUN_FIELDS} "
+                f"--grid {spec!r}: {name!r} is not a PlannerConfig field, one of {RUN_FIELDS}, "
+                f"{NAVIGATOR_PREFIX}FIELD (one of "
+                f"{', '.join(n[len(NAVIGATOR_PREFIX) :] for n in _NAVIGATOR_FIELDS)}) "
                 f"or {POINTER_PREFIX}FIELD"
             )
         grid[name] = tuple(_cast(name, default, v.strip()) for v in values.split(","))
+        if name in _NAVIGATOR_FIELDS:
+            for v in grid[name]:
+                try:  # Map-to-Action's own checks, before anything runs
+                    MapToAction(**{name[len(NAVIGATOR_PREFIX) :]: v})
+                except (ValueError, TypeError) as e:
+                    raise ValueError(f"--grid {spec!r}: {e}") from None
         if name.startswith(POINTER_PREFIX):
             for v in grid[name]:
                 try:  # the geometry's own checks, before anything runs
@@ -111,6 +130,8 @@ def _pointer_default(name: str, spec: str, geometry: Any) -> Any:
 def _default(name: str, geometry: Any = None) -> Any:
     if name.startswith(POINTER_PREFIX):
         return getattr(geometry, name[len(POINTER_PREFIX) :])
+    if name in _NAVIGATOR_FIELDS:
+        return _NAVIGATOR_FIELDS[name].default
     return _FIELDS[name].default
 
 
@@ -196,8 +217,10 @@ def _evaluate(
     run_kw = {k: v for k, v in combo.items() if k in _RUN_FIELDS}
     plan_kw = {k: v for k, v in combo.items() if k in _PLANNER_FIELDS}
     geo_kw = {k[len(POINTER_PREFIX) :]: v for k, v in combo.items() if k.startswith(POINTER_PREFIX)}
+    nav_kw = {k[len(NAVIGATOR_PREFIX) :]: v for k, v in combo.items() if k in _NAVIGATOR_FIELDS}
     config = dataclasses.replace(base, batch_size=batch, track=track, **run_kw)
-    nav = MapToAction(planner=planner_lib.PlannerConfig(map=runner.map_config(config), **plan_kw))
+    planner = planner_lib.PlannerConfig(map=runner.map_config(config), **plan_kw)
+    nav = MapToAction(planner=planner, **nav_kw)
     if pointer is None:
         if geo_kw:
             raise ValueError(f"pointer.* constants {sorted(geo_kw)} need a model pointer")

@@ -207,6 +207,48 @@ def test_map_to_action_repoint_fuses_valid_estimates():
         Explore(downsample=0)
 
 
+def test_map_to_action_points_on_arrival_once_and_keeps_the_gated_estimate():
+    nav = MapToAction(refine_radius_m=1.5, refine_gate_m=1.0).bind_map(MC)
+    maps = mapping.init(MC)
+    step = jax.jit(nav.step)
+    s = nav.init(_goal(3.0, 0.0), None)
+    assert not bool(s.point_due) and int(s.refines) == 1
+    _, s, _ = step(s, _obs(maps, pose=(0.0, 0.0, 0.0)))  # 3 m away: not yet
+    assert not bool(s.point_due)
+    _, s, _ = step(s, _obs(maps, pose=(1.75, 0.0, 0.0)))  # 1.25 m: asks for a pointing
+    assert bool(s.point_due)
+    s = s._replace(plan=s.plan._replace(best_euclid=jnp.float32(0.4), stall=jnp.int32(7)))
+    far = jax.jit(nav.observe_goal)(s, _goal(3.0, 2.5), 0.9, 0.0, _obs(maps))
+    assert (float(far.goal.x), float(far.goal.z)) == (3.0, 0.0)  # beyond the gate: ignored
+    assert not bool(far.point_due) and int(far.refines) == 0
+    assert float(far.plan.best_euclid) == pytest.approx(0.4)
+    near = nav.observe_goal(s, _goal(3.4, 0.5), 0.9, 0.0, _obs(maps))
+    assert (float(near.goal.x), float(near.goal.z)) == pytest.approx((3.4, 0.5))
+    assert float(near.plan.best_euclid) == np.inf and int(near.plan.stall) == 0
+    invalid = nav.observe_goal(s, _goal(3.1, 0.0, valid=False), 0.9, 0.0, _obs(maps))
+    assert (float(invalid.goal.x), bool(invalid.goal.valid)) == (3.0, True)
+    _, again, _ = step(near, _obs(maps, pose=(2.5, 0.0, 0.0)))  # no pointing left
+    assert not bool(again.point_due)
+    # without a gate any valid estimate is taken; with two pointings the radius applies again
+    two = MapToAction(refine_radius_m=1.5, refine_times=2).bind_map(MC)
+    t = two.observe_goal(two.init(_goal(3.0, 0.0), None), _goal(9.0, 9.0), 0.1, 0.0, _obs(maps))
+    assert (float(t.goal.x), int(t.refines)) == (9.0, 1)
+    _, t, _ = jax.jit(two.step)(t, _obs(maps, pose=(8.0, 9.0, 0.0)))
+    assert bool(t.point_due)
+    assert MapToAction().bind_map(MC).init(_goal(0, 0), None).point_due is None
+    for bad in (0.0, -1.0, float("nan"), True):
+        with pytest.raises(ValueError, match="refine_radius_m"):
+            MapToAction(refine_radius_m=bad)
+        with pytest.raises(ValueError, match="refine_gate_m"):
+            MapToAction(refine_radius_m=1.5, refine_gate_m=bad)
+    with pytest.raises(ValueError, match="refine_times"):
+        MapToAction(refine_radius_m=1.5, refine_times=0)
+    with pytest.raises(ValueError, match="choose one"):
+        MapToAction(refine_radius_m=1.5, repoint_every=5)
+    with pytest.raises(ValueError, match="stop radius"):
+        MapToAction(refine_radius_m=0.2).bind_map(MC)
+
+
 def test_point_result_confidence_defaults_and_range():
     assert PointResult(np.zeros((1, 2))).confidence == 1.0
     assert PointResult.failed("not_found").confidence == 0.0

@@ -290,3 +290,45 @@ def test_steps_render_no_colour_unless_read_and_results_do_not_change(
     assert [r.actions for r in plain] == [r.actions for r in coloured]
     for a, b in zip(plain, coloured, strict=True):
         np.testing.assert_array_equal(a.positions, b.positions)
+
+
+def test_pointing_on_arrival_replaces_a_first_guess_with_the_later_frames_answer(
+    tiny_episodes, small_run
+):
+    """A pointer that first answers a floor pixel just ahead, and the oracle's pixel on every
+    later frame: pointing once drives to the wrong point; pointing on arrival (the wrong point
+    is within the radius at once) asks on the next frame and then drives to the oracle's goal,
+    the same way for any batch size."""
+    oracle = pointers.OraclePointer()
+    seen: set[str] = set()
+
+    def late(rgb, goal, *, context):
+        key = goal.text
+        if key not in seen:
+            seen.add(key)
+            return PointResult(np.array([[rgb.shape[1] / 2, rgb.shape[0] - 2.0]]))
+        return oracle(rgb, goal, context=context)
+
+    late.needs_context = True
+    gt = _gt_reasoner(tiny_episodes)
+    once = runner.run_episodes(tiny_episodes, agents.agent_spec("spnav"), gt, late, small_run)
+    seen.clear()
+    nav = agents.agent_spec("spnav").navigator
+    spec = dataclasses.replace(
+        agents.agent_spec("spnav"), navigator=dataclasses.replace(nav, refine_radius_m=1.5)
+    )
+    got = runner.run_episodes(tiny_episodes, spec, gt, late, small_run)
+    seen.clear()
+    one = runner.run_episodes(
+        tiny_episodes, spec, gt, late, dataclasses.replace(small_run, batch_size=1)
+    )
+    want = runner.run_episodes(tiny_episodes, agents.agent_spec("spnav"), gt, oracle, small_run)
+    assert all(not r.metrics.success for r in once)  # the floor just ahead is not the goal
+    assert all(r.metrics.success for r in want)
+    for r in got:
+        assert [p.step for p in r.repoints] == [1]  # one pointing, on the frame after step 1
+    # where the goal is still in view after that step, the oracle's answer takes over
+    seen_again = [r for r in got if r.repoints[0].status == "ok"]
+    assert len(seen_again) >= 2 and all(r.metrics.success for r in seen_again)
+    assert all(r.repoints[0].goal_xz is None for r in got if r not in seen_again)
+    assert [r.actions for r in got] == [r.actions for r in one]

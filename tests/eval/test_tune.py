@@ -49,6 +49,33 @@ def test_the_map_threshold_goes_to_the_run_and_the_radius_to_the_planner(
     assert seen["planner"].stop_radius_m == 0.5 and row["n"] == 1
 
 
+def test_a_navigator_grid_sets_map_to_action_fields(tiny_episodes, small_run, monkeypatch):
+    grid = tune.parse_grid(
+        ["navigator.refine_radius_m=none,1.5", "navigator.refine_gate_m=0.75", "stall_steps=8"]
+    )
+    assert grid["navigator.refine_radius_m"] == (None, 1.5)
+    assert tune._default("navigator.refine_radius_m") is None
+    for spec, match in (
+        ("navigator.refine_radius_m=-1", "refine_radius_m must be a positive"),
+        ("navigator.refine_times=0", "refine_times must be a positive integer"),
+        ("navigator.planner=1", "is not a PlannerConfig field"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            tune.parse_grid([spec])
+    seen, run = {}, runner.run_episodes
+
+    def spy(episodes, spec, reasoner=None, pointer=None, config=None, on_episode=None):
+        seen["nav"] = spec.navigator
+        return run(episodes[:1], spec, pointer=pointer, config=config)
+
+    monkeypatch.setattr(runner, "run_episodes", spy)
+    combo = {"navigator.refine_radius_m": 1.5, "navigator.refine_gate_m": 0.75, "stall_steps": 8}
+    row = tune._evaluate(tiny_episodes, combo, "clean", small_run, None)
+    nav = seen["nav"]
+    assert (nav.refine_radius_m, nav.refine_gate_m, nav.planner.stall_steps) == (1.5, 0.75, 8)
+    assert row["n"] == 1
+
+
 def test_parse_grid_rejects_a_repeated_field():
     with pytest.raises(ValueError, match="given twice"):
         tune.parse_grid(["stall_steps=8", "stall_steps=12"])
