@@ -25,6 +25,10 @@ Backends (``backend=``):
   * ``"skfmm"``: scikit-fmm ``order=1`` (reference and fallback; float64 internally).
   * ``"auto"``: ``"sweep"`` when JAX's default backend is the CPU, ``"jacobi"`` otherwise.
 
+Replans: :func:`distance_sweep_warm` starts from the previous field when obstacles were only
+added since (exact: the cells nearer the goal than every newly blocked cell keep their values;
+``bench/bench_eikonal_warm.py`` measures what it saves: 0-25% here).
+
 Defined results: +inf where a cell is not traversable or not reachable from a goal cell. Goal
 cells that are not traversable are ignored (a goal inside an obstacle is the planner's job to
 snap); with no traversable goal cell, or no traversable cell at all, the whole field is +inf
@@ -226,14 +230,15 @@ def _sweep_cells(
     ``active`` (same shape, bool; default the traversable goal cells): the first sweep's dirty
     box. Every cell outside it must already be at its update's fixed point given its
     neighbours' initial values (true of the default: only cells next to a source can change
-    first). A warm start (:func:`_warm_inputs`) passes the cells it invalidated.
+    first). A warm start (:func:`_warm_inputs`) passes the cells it invalidated, not the
+    sources it keeps.
     """
     h, w = trav.shape[-2:]
     src = goal & trav
     f0 = _skew(jnp.where(src, init, jnp.inf).astype(jnp.float32), jnp.inf)
     trav_a = _skew(trav, False)
     trav_b = _flip_layout(trav_a, h, w, False)
-    first = src if active is None else active | src
+    first = src if active is None else active
     any_first = jnp.any(first, axis=0) if first.ndim == 3 else first
     box0 = _box(jnp.any(any_first, axis=1), jnp.any(any_first, axis=0), h, w)
 
@@ -413,17 +418,18 @@ def _warm_inputs(trav, src, init, prev_cells, prev_trav):
     it: an upwind update reads only neighbours with smaller values, none of which changed. Those
     cells become sources at their values, the other reachable ones start again from +inf (an
     upper bound, from which sweeping descends to the fixed point) and are the first sweep's
-    cells. Cells that were unreachable stay so. Otherwise: the cold solve's inputs.
-    Returns ``(sources, values, active, warm)``.
+    cells. Cells that were unreachable (+inf) stay so; a NaN previous value is solved again.
+    Otherwise: the cold solve's inputs. Returns ``(sources, values, active)``.
     """
     warm = ~jnp.any(trav & ~prev_trav)
     d0 = jnp.min(jnp.where(prev_trav & ~trav, prev_cells, jnp.inf))
     keep = trav & (prev_cells < d0) & warm
-    redo = trav & ~keep & jnp.isfinite(prev_cells) & warm
+    redo = trav & ~keep & ~jnp.isposinf(prev_cells) & warm
     sources = src | keep
     values = jnp.where(keep, jnp.minimum(prev_cells, jnp.where(src, init, jnp.inf)), init)
-    active = jnp.where(warm, redo, src & trav)
-    return sources, values, active, warm
+    # Sources not kept (all of them when ``prev_cells`` is +inf: a cold solve) start it too.
+    active = jnp.where(warm, redo | (src & ~keep), src) & trav
+    return sources, values, active
 
 
 def distance_sweep_warm(
@@ -461,7 +467,7 @@ def distance_sweep_warm(
             f"map's shape {trav.shape}"
         )
     prev_cells = prev / jnp.asarray(cell_size, jnp.float32)
-    sources, values, active, _ = _warm_inputs(trav, goal & trav, init, prev_cells, prev_trav)
+    sources, values, active = _warm_inputs(trav, goal & trav, init, prev_cells, prev_trav)
     return _sweep_solve(trav, sources, values, active, cell_size, max_iters, return_info)
 
 

@@ -202,18 +202,30 @@ def test_warm_start_keeps_what_is_nearer_than_the_new_obstacle_and_batches():
     d0 = prev[trav & ~new].min()
     keep = new & (prev < d0)
     assert keep.sum() > 0.8 * np.isfinite(prev).sum()
-    np.testing.assert_array_equal(np.asarray(got)[keep], prev[keep])
+    # kept as they were, up to the rounding of metres -> cells -> metres (an ulp)
+    np.testing.assert_allclose(np.asarray(got)[keep], prev[keep], rtol=1e-6)
     cold_info = _cold(new, goal, jnp.zeros(trav.shape))[1]
     assert int(info.iterations) < int(cold_info.iterations)
     # under vmap (the planner's batch): the same fields as one at a time, warm and cold lanes
     prevs = np.stack([prev, np.full_like(prev, np.inf)])
     vm = jax.vmap(lambda p: eikonal.distance_sweep_warm(new, goal, H, p, trav))(prevs)
-    np.testing.assert_array_equal(np.asarray(vm[0]), np.asarray(got))
+    # (a lane's kept cells may be swept in a batch, landing an ulp lower: the conversion)
+    np.testing.assert_allclose(np.asarray(vm[0]), np.asarray(got), rtol=1e-6)
     np.testing.assert_array_equal(
         np.asarray(vm[1]), np.asarray(eikonal.distance_sweep(new, goal, H))
     )
     with pytest.raises(ValueError, match="previous"):
         eikonal.distance_sweep_warm(new, goal, H, prev[:10], trav)
+    # a NaN in the previous field is solved again, not kept as unreachable
+    holed = prev.copy()
+    near = np.where(np.isfinite(prev) & (prev > 0.3), prev, np.inf)  # far from the new block
+    r, c = np.unravel_index(np.argmin(near), prev.shape)
+    holed[r, c] = np.nan
+    fixed = np.asarray(_warm(new, goal, holed, trav, 0.0)[0])
+    cold = np.asarray(eikonal.distance_sweep(new, goal, H))
+    np.testing.assert_array_equal(np.isfinite(fixed), np.isfinite(cold))
+    fin = np.isfinite(cold)
+    np.testing.assert_allclose(fixed[fin], cold[fin], rtol=1e-6)
 
 
 # ----------------------------------------------------------------------------- batching

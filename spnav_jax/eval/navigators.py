@@ -183,7 +183,8 @@ class MapToAction:
         """Fuse a new goal estimate (the runner's re-pointing hook): the goal becomes the
         confidence-weighted mean (``repoint_fusion="mean"``) or the most confident
         (``"max"``) of the valid estimates so far, the first frame's included; with none valid
-        yet it stays as it was."""
+        yet it stays as it was. With ``refine_radius_m`` (pointing on arrival): a valid
+        estimate within ``refine_gate_m`` replaces the goal point (:meth:`_refine`)."""
         del reference_confidence, obs
         if self.asks_points:
             return self._refine(state, goal)
