@@ -102,8 +102,9 @@ class MapToAction:
         the planner's stop radius, or the agent would stop first. Not with ``repoint_every``.
       refine_gate_m: a new estimate farther than this from the current goal point is ignored
         (another object seen on arrival); None accepts any valid one.
-      refine_times: how many pointings on arrival: after each accepted one the radius applies
-        again to the new goal point.
+      refine_times: how many pointings on arrival: while some are left, every step that
+        starts within the radius of the (possibly new) goal point asks again, whether the
+        last estimate was kept or not.
     """
 
     planner: planner_lib.PlannerConfig | None = None
