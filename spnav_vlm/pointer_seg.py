@@ -35,6 +35,7 @@ import json
 import logging
 import math
 import os
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -65,6 +66,8 @@ __all__ = [
     "seen_from_mask",
     "save_checkpoint",
     "load_checkpoint",
+    "load_members",
+    "check_members",
 ]
 
 NUM_CLASSES = len(CATEGORIES)
@@ -667,6 +670,61 @@ def _interior(mask: np.ndarray) -> np.ndarray:
     return out
 
 
+def _network_logits(net: SegNet, x: torch.Tensor, flip_average: bool) -> torch.Tensor:
+    """``[1, NUM_CLASSES, S, S]`` logits of one network for ``x [1, 5, S, S]`` (the RGB-only
+    network takes the first 3 channels); ``flip_average``: the mean of the frame's and the
+    mirrored frame's logits (mirrored back). The head is a 1 x 1 convolution, so it runs
+    once, on the mean of the features."""
+    if not net.config.use_depth:
+        x = x[:, :3]
+    if not flip_average:
+        return net(x)
+    f = net.features(torch.cat([x, x.flip(-1)]))
+    return net.head(0.5 * (f[:1] + f[1:].flip(-1)))
+
+
+def load_members(root: str | Path, doc: dict) -> tuple[tuple[SegNet, bool], ...]:
+    """The ensemble a checkpoint's ``config.json`` names: ``"ensemble": [{"checkpoint": DIR,
+    "flip_average": bool}, ...]``, each ``DIR`` a :func:`save_checkpoint` directory, relative
+    to ``root`` or absolute. None listed: ``()``.
+
+    Raises:
+      ValueError: an entry is not such a mapping. FileNotFoundError: a member is missing.
+    """
+    out = []
+    for i, entry in enumerate(doc.get("ensemble") or ()):
+        if not isinstance(entry, dict) or not isinstance(entry.get("checkpoint"), str):
+            raise ValueError(
+                f"{root}/config.json: ensemble[{i}] must be {{'checkpoint': DIR, "
+                f"'flip_average': bool}}, got {entry!r}"
+            )
+        net, _ = load_checkpoint(Path(root) / entry["checkpoint"])
+        out.append((net, bool(entry.get("flip_average", False))))
+    return tuple(out)
+
+
+def check_members(model: SegNet, members) -> tuple[tuple[SegNet, bool], ...]:
+    """``members`` as a tuple of ``(SegNet, bool)``, each at ``model``'s image size.
+
+    Raises:
+      ValueError: an entry is not a (SegNet, bool) pair, or its image size differs.
+    """
+    out = []
+    for i, m in enumerate(members):
+        if not (isinstance(m, tuple | list) and len(m) == 2 and isinstance(m[0], SegNet)):
+            raise ValueError(
+                f"ensemble member {i} must be a (SegNet, flip_average) pair, got {m!r}"
+            )
+        size = m[0].config.image_size
+        if size != model.config.image_size:
+            raise ValueError(
+                f"ensemble member {i} runs at {size} px, the first network at "
+                f"{model.config.image_size}: the logits must share one grid"
+            )
+        out.append((m[0].eval(), bool(m[1])))
+    return tuple(out)
+
+
 class SegPointer:
     """RGB-D pointer: learned segmentation + relation geometry (see the module docstring).
 
@@ -680,6 +738,11 @@ class SegPointer:
         checkpoint's ``confidence`` entry; a dict ``{"weights": [4], "bias": b}`` over
         :data:`EVIDENCE_FEATURES`; None uses the uncalibrated mask share
         (:func:`spnav_jax.eval.pointers.view_confidence`).
+      members: more networks whose class log-probabilities are averaged with ``model``'s
+        (an ensemble), as ``(network, flip_average)`` pairs; ``"checkpoint"`` (default) reads
+        the checkpoint's ``ensemble`` entry (:func:`load_members`), None or ``()`` none. The
+        first network mirror-averages by the geometry's ``flip_average``, each member by its
+        own flag (a latency budget may afford the mirror for one network only).
     """
 
     needs_context = True
@@ -692,12 +755,17 @@ class SegPointer:
         num_threads: int | None = None,
         model: SegNet | None = None,
         calibration: dict | str | None = "checkpoint",
+        members: Sequence[tuple[SegNet, bool]] | str | None = "checkpoint",
     ) -> None:
         if num_threads is not None:
             torch.set_num_threads(int(num_threads))
         doc: dict = {}
+        root = Path(checkpoint_dir or default_checkpoint_dir())
         if model is None:
-            model, doc = load_checkpoint(checkpoint_dir or default_checkpoint_dir())
+            model, doc = load_checkpoint(root)
+        if members == "checkpoint":
+            members = load_members(root, doc) if doc else ()
+        self.members = check_members(model, members or ())
         self.model = model.eval()
         # The checkpoint's geometry settings (chosen on val) unless the caller gives its own.
         self.geometry = geometry or PointerGeometry(**doc.get("geometry", {}))
@@ -719,14 +787,15 @@ class SegPointer:
         """Per-pixel class logits ``[NUM_CLASSES, s, s]`` at the network's size."""
         size = self.model.config.image_size
         x = torch.from_numpy(preprocess(rgb, depth, height, size))[None]
-        if not self.model.config.use_depth:
-            x = x[:, :3]
-        if not self.geometry.flip_average:
-            return self.model(x)[0].numpy()
-        # The mean of the frame's and the mirrored frame's logits (mirrored back); the head is
-        # a 1 x 1 convolution, so it runs once, on the mean of the features.
-        f = self.model.features(torch.cat([x, x.flip(-1)]))
-        return self.model.head(0.5 * (f[:1] + f[1:].flip(-1)))[0].numpy()
+        first = _network_logits(self.model, x, self.geometry.flip_average)
+        if not self.members:
+            return first[0].numpy()
+        # An ensemble: the mean of the networks' class log-probabilities (their logits need
+        # not share a scale); a softmax of the mean is their normalised geometric mean.
+        total = torch.log_softmax(first, 1)
+        for net, flip in self.members:
+            total += torch.log_softmax(_network_logits(net, x, flip), 1)
+        return (total / (1 + len(self.members)))[0].numpy()
 
     def segment(self, rgb: np.ndarray, depth: np.ndarray, height: np.ndarray):
         """``(category[H, W] int, logits[K, s, s])``: the argmax class upsampled to the frame."""

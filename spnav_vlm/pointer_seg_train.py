@@ -482,8 +482,8 @@ def plot_curve(metrics_json: Path, png: Path, reference: Path | None = None) -> 
 class _CachedLogits(SegPointer):
     """The pointer with the network's logits memoised per frame (geometry tuning only)."""
 
-    def __init__(self, model, geometry, memo: dict):
-        super().__init__(model=model, geometry=geometry)
+    def __init__(self, model, geometry, memo: dict, members=()):
+        super().__init__(model=model, geometry=geometry, members=members)
         self._memo = memo
 
     def logits(self, rgb, depth, height):
@@ -525,9 +525,10 @@ def tune_geometry(ckpt: Path, val: Path, grid: dict[str, list]) -> dict:
     the QA pairs cannot tell where in an area a point lies) are kept and used while tuning."""
     import itertools
 
-    from spnav_vlm.pointer_seg import PointerGeometry, load_checkpoint
+    from spnav_vlm.pointer_seg import PointerGeometry, load_checkpoint, load_members
 
     model, doc = load_checkpoint(ckpt)
+    members = load_members(ckpt, doc)
     views = load_views(val, model.config.image_size, keep_frames=True)
     items = qa_items(val)
     memo: dict = {}
@@ -535,7 +536,7 @@ def tune_geometry(ckpt: Path, val: Path, grid: dict[str, list]) -> dict:
     kept = {k: v for k, v in doc.get("geometry", {}).items() if k not in grid}
     for combo in itertools.product(*grid.values()):
         kw = {**kept, **dict(zip(grid, combo, strict=True))}
-        acc = qa_accuracy(_CachedLogits(model, PointerGeometry(**kw), memo), items, views)
+        acc = qa_accuracy(_CachedLogits(model, PointerGeometry(**kw), memo, members), items, views)
         table.append({**kw, **acc})
         log.info("geometry %s: %s", kw, acc)
         if best is None or acc["accuracy"] > best[1]["accuracy"]:

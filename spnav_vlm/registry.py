@@ -11,7 +11,8 @@ named by ``api_key_env``).
 Pointers: ``navipoint`` (Qwen2.5-VL: ``model_path`` or ``$SPNAV_NAVIPOINT_MODEL``),
 ``navipoint-lite`` (the committed NaviPoint-lite checkpoint, or ``checkpoint_dir``),
 ``seg-pointer`` (RGB-D category segmentation + the dataset's relation geometry: the committed
-checkpoint, or ``checkpoint_dir``; :mod:`spnav_vlm.pointer_seg`).
+checkpoint, or ``checkpoint_dir`` or ``$SPNAV_SEG_POINTER_CHECKPOINT``, e.g. a run of
+``spnav_vlm.pointer_seg_train``; :mod:`spnav_vlm.pointer_seg`).
 """
 
 from __future__ import annotations
@@ -74,5 +75,6 @@ def make_pointer(name: str, **kw: Any):
     if name == "seg-pointer":
         from spnav_vlm.pointer_seg import SegPointer
 
+        kw.setdefault("checkpoint_dir", os.environ.get("SPNAV_SEG_POINTER_CHECKPOINT") or None)
         return SegPointer(**kw)
     raise ValueError(f"unknown pointer {name!r}; choose from: {', '.join(POINTERS)}")

@@ -1,8 +1,20 @@
 """Shared test setup: CPU JAX and the small map / camera most mapping tests use."""
 
+import atexit
 import os
+import shutil
+import tempfile
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# A persistent compilation cache for this session only (a fresh directory, removed at exit;
+# a cache the caller names is used as it is). The worker processes the suite starts (spawned
+# generation pools, Ray workers, killed and resumed runs) would otherwise compile every program
+# their parent compiled; with the cache they read it from disk (the Ray generation test: 30 s
+# -> 13 s alone). Only the session's own tests write it, so nothing stale is ever read.
+if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+    _cache_dir = tempfile.mkdtemp(prefix="spnav-test-jax-cache-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache_dir
+    atexit.register(shutil.rmtree, _cache_dir, ignore_errors=True)
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

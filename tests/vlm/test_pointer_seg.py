@@ -354,6 +354,19 @@ def test_registry_builds_the_seg_pointer_by_name(tmp_path):
         registry.make_pointer("seg-pointer", checkpoint_dir=tmp_path / "nothing")
 
 
+def test_registry_reads_the_seg_pointer_checkpoint_from_the_environment(tmp_path, monkeypatch):
+    wide = ps.SegNetConfig(image_size=32, widths=(4, 8, 12))
+    ps.save_checkpoint(ps.SegNet(wide), tmp_path / "env")
+    monkeypatch.setenv("SPNAV_SEG_POINTER_CHECKPOINT", str(tmp_path / "env"))
+    assert registry.make_pointer("seg-pointer").model.config.widths == (4, 8, 12)
+    ps.save_checkpoint(ps.SegNet(TINY), tmp_path / "arg")  # an argument wins over the variable
+    p = registry.make_pointer("seg-pointer", checkpoint_dir=tmp_path / "arg")
+    assert p.model.config.widths == TINY.widths
+    monkeypatch.setenv("SPNAV_SEG_POINTER_CHECKPOINT", str(tmp_path / "missing"))
+    with pytest.raises(FileNotFoundError, match="missing"):
+        registry.make_pointer("seg-pointer")
+
+
 def test_class_threshold_admits_probable_pixels_and_is_read_from_the_checkpoint(tmp_path):
     rgb, depth, category, cam, pose, inst = _synthetic_room()
     # The network is unsure about the table: its logits rank "Nothing" first, the table second.
@@ -485,6 +498,65 @@ def test_flip_average_is_mirror_equivariant_and_reads_one_batch_of_two():
     assert not np.allclose(a, p0, atol=1e-3)  # a random network is not mirror-symmetric
 
 
+def _frame(seed: int = 0):
+    rng = np.random.default_rng(seed)
+    rgb = rng.integers(0, 255, (32, 32, 3), dtype=np.uint8)
+    depth = rng.uniform(0.5, 4.0, (32, 32)).astype(np.float32)
+    height = rng.uniform(0.0, 1.5, (32, 32)).astype(np.float32)
+    return rgb, depth, height
+
+
+def test_an_ensemble_averages_the_networks_class_log_probabilities():
+    torch.manual_seed(0)
+    a, b = ps.SegNet(TINY).eval(), ps.SegNet(TINY).eval()
+    rgb, depth, height = _frame()
+    geo = ps.PointerGeometry(flip_average=True)
+    la = ps.SegPointer(model=a, geometry=geo, calibration=None).logits(rgb, depth, height)
+    lb = ps.SegPointer(model=b, calibration=None).logits(rgb, depth, height)
+    both = ps.SegPointer(model=a, geometry=geo, calibration=None, members=[(b, False)])
+    want = 0.5 * (
+        torch.log_softmax(torch.from_numpy(la), 0) + torch.log_softmax(torch.from_numpy(lb), 0)
+    )
+    np.testing.assert_allclose(both.logits(rgb, depth, height), want.numpy(), atol=1e-5)
+    # A network twice is that network: the same class probabilities.
+    twice = ps.SegPointer(model=b, calibration=None, members=[(b, False)]).logits(
+        rgb, depth, height
+    )
+    np.testing.assert_allclose(
+        torch.softmax(torch.from_numpy(twice), 0), torch.softmax(torch.from_numpy(lb), 0), atol=1e-6
+    )
+    # The member's own flag: mirror-averaged, its half changes.
+    flipped = ps.SegPointer(model=a, geometry=geo, calibration=None, members=[(b, True)])
+    assert not np.allclose(flipped.logits(rgb, depth, height), want.numpy(), atol=1e-4)
+
+
+def test_an_ensemble_checkpoint_loads_its_members_and_rejects_bad_entries(tmp_path):
+    torch.manual_seed(1)
+    a, b = ps.SegNet(TINY), ps.SegNet(TINY)
+    ps.save_checkpoint(b, tmp_path / "ens" / "second")
+    ps.save_checkpoint(
+        a, tmp_path / "ens", {"ensemble": [{"checkpoint": "second", "flip_average": True}]}
+    )
+    p = ps.SegPointer(tmp_path / "ens", calibration=None)
+    assert len(p.members) == 1 and p.members[0][1] is True
+    torch.testing.assert_close(p.members[0][0].state_dict(), b.state_dict())
+    rgb, depth, height = _frame(1)
+    direct = ps.SegPointer(model=a, calibration=None, members=[(b, True)])
+    np.testing.assert_allclose(p.logits(rgb, depth, height), direct.logits(rgb, depth, height))
+    assert ps.SegPointer(tmp_path / "ens", calibration=None, members=None).members == ()
+    ps.save_checkpoint(a, tmp_path / "bad", {"ensemble": ["second"]})
+    with pytest.raises(ValueError, match=r"ensemble\[0\]"):
+        ps.SegPointer(tmp_path / "bad")
+    ps.save_checkpoint(a, tmp_path / "gone", {"ensemble": [{"checkpoint": "nowhere"}]})
+    with pytest.raises(FileNotFoundError, match="nowhere"):
+        ps.SegPointer(tmp_path / "gone")
+    big = ps.SegNet(ps.SegNetConfig(image_size=64, widths=(4, 8, 8)))
+    with pytest.raises(ValueError, match="64 px"):
+        ps.SegPointer(model=a, members=[(big, False)])
+    with pytest.raises(ValueError, match="member 0"):
+        ps.SegPointer(model=a, members=[b])
+
+
 def test_area_point_rules_pick_a_visible_area_pixel_nearer_the_areas_centre():
     rgb, depth, category, cam, pose, inst = _synthetic_room()
     ctx = PointerContext(seg=np.zeros(0), depth=depth, pose=pose, camera=cam, objects=())
@@ -543,6 +615,20 @@ def test_tune_geometry_searches_the_grid_and_keeps_the_settings_outside_it(tmp_p
     geometry = ps.SegPointer(tmp_path).geometry
     assert geometry.area_point == "region"
     assert {k: getattr(geometry, k) for k in grid} == {k: res["geometry"][k] for k in grid}
+    # An ensemble checkpoint is tuned as the ensemble.
+    ps.save_checkpoint(ps.SegNet(TINY), tmp_path / "member")
+    doc = json.loads((tmp_path / "config.json").read_text())
+    (tmp_path / "config.json").write_text(
+        json.dumps({**doc, "ensemble": [{"checkpoint": "member"}]})
+    )
+    seen, init = [], pst._CachedLogits.__init__
+
+    def spy(self, model, geometry, memo, members=()):
+        seen.append(len(members))
+        init(self, model, geometry, memo, members)
+
+    monkeypatch.setattr(pst._CachedLogits, "__init__", spy)
+    assert len(pst.tune_geometry(tmp_path, tmp_path, grid)["table"]) == 4 and seen == [1] * 4
 
 
 def test_combine_stages_makes_steps_cumulative_and_the_cli_plots_with_a_reference(tmp_path):
