@@ -693,13 +693,17 @@ def load_members(root: str | Path, doc: dict) -> tuple[tuple[SegNet, bool], ...]
     """
     out = []
     for i, entry in enumerate(doc.get("ensemble") or ()):
-        if not isinstance(entry, dict) or not isinstance(entry.get("checkpoint"), str):
+        if (
+            not isinstance(entry, dict)
+            or not isinstance(entry.get("checkpoint"), str)
+            or not isinstance(entry.get("flip_average", False), bool)
+        ):
             raise ValueError(
                 f"{root}/config.json: ensemble[{i}] must be {{'checkpoint': DIR, "
                 f"'flip_average': bool}}, got {entry!r}"
             )
         net, _ = load_checkpoint(Path(root) / entry["checkpoint"])
-        out.append((net, bool(entry.get("flip_average", False))))
+        out.append((net, entry.get("flip_average", False)))
     return tuple(out)
 
 

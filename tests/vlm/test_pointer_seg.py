@@ -547,6 +547,11 @@ def test_an_ensemble_checkpoint_loads_its_members_and_rejects_bad_entries(tmp_pa
     ps.save_checkpoint(a, tmp_path / "bad", {"ensemble": ["second"]})
     with pytest.raises(ValueError, match=r"ensemble\[0\]"):
         ps.SegPointer(tmp_path / "bad")
+    ps.save_checkpoint(
+        a, tmp_path / "yes", {"ensemble": [{"checkpoint": "../ens/second", "flip_average": "yes"}]}
+    )
+    with pytest.raises(ValueError, match="flip_average"):
+        ps.SegPointer(tmp_path / "yes")
     ps.save_checkpoint(a, tmp_path / "gone", {"ensemble": [{"checkpoint": "nowhere"}]})
     with pytest.raises(FileNotFoundError, match="nowhere"):
         ps.SegPointer(tmp_path / "gone")
