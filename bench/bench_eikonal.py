@@ -2,9 +2,10 @@
 
 Indoor-like maps (rooms split by walls with doorways, ~12% furniture, a 3-cell goal disk), at
 0.05 m per cell. Times ours and the reference in the same run and prints the ratios:
-  * B = 1 and B = 32 at 480 x 480: ours vs skfmm order=1 (same discretisation; accuracy checked)
-    and order=2 (what ObjectNav planners call; for information);
-  * the cost per map at 120 / 240 / 480 / 960 cells for both, plotted to bench/eikonal_scaling.png.
+  * B = 1 and B = 32 at 480 x 480: ours ("auto": the numba kernel; and the pure-JAX "sweep")
+    vs skfmm order=1 (same discretisation; accuracy checked) and order=2 (what ObjectNav
+    planners call; for information);
+  * the cost per map at 120 / 240 / 480 / 960 cells, plotted to bench/eikonal_scaling.png.
 
 Run: ``JAX_PLATFORMS=cpu python bench/bench_eikonal.py [--reps N] [--quick]``.
 """
@@ -48,9 +49,9 @@ def skfmm_loop(trav, goal, order):
     ]
 
 
-def ours(trav, goal, executor=None):
+def ours(trav, goal, executor=None, backend="auto"):
     return eikonal.distance(
-        trav, goal, CELL, backend="sweep", executor=executor
+        trav, goal, CELL, backend=backend, executor=executor
     ).block_until_ready()
 
 
@@ -59,8 +60,8 @@ def maps(size: int, n: int, seed0: int = 0):
     return np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
 
 
-def accuracy(trav, goal):
-    d = np.asarray(eikonal.distance(trav, goal, CELL, backend="sweep"))
+def accuracy(trav, goal, backend):
+    d = np.asarray(eikonal.distance(trav, goal, CELL, backend=backend))
     worst, same = 0.0, True
     for k in range(len(trav)):
         ref = eikonal.distance_skfmm(trav[k], goal[k], CELL, order=1)
@@ -82,9 +83,17 @@ def main(argv=None) -> int:
     executor = HostExecutor()  # one thread per available core
     trav, goal = maps(480, batch)
     print(f"maps: {batch} x 480 x 480, occupied {1 - trav.mean():.1%}, cores {os.cpu_count()}")
-    ours(trav[:1], goal[:1])  # compile
-    same, err = accuracy(trav, goal)
-    print(f"accuracy vs skfmm order=1: reachable sets identical: {same}, max |err| {err:.2e} m")
+    auto = eikonal.default_backend()
+    print(f"backend 'auto' resolves to {auto!r}")
+    acc = {}
+    for backend in dict.fromkeys((auto, "sweep")):
+        ours(trav[:1], goal[:1], backend=backend)  # compile
+        same, err = accuracy(trav, goal, backend)
+        acc[backend] = dict(reachable_identical=same, max_abs_err_m=err)
+        print(
+            f"{backend}: accuracy vs skfmm order=1: reachable sets identical: {same}, "
+            f"max |err| {err:.2e} m"
+        )
 
     rows = []
     for b in (1, batch):
@@ -93,20 +102,21 @@ def main(argv=None) -> int:
             {
                 "ours": lambda t=t, g=g: ours(t, g, executor),
                 "one": lambda t=t, g=g: ours(t, g),
+                "sweep": lambda t=t, g=g: ours(t, g, executor, "sweep"),
                 "o1": lambda t=t, g=g: skfmm_loop(t, g, 1),
                 "o2": lambda t=t, g=g: skfmm_loop(t, g, 2),
             },
             args.reps,
         )
-        rows.append((b, r["ours"], r["o1"], r["o2"], r["one"]))
+        rows.append((b, r["ours"], r["o1"], r["o2"], r["one"], r["sweep"]))
     print(
-        f"\n{'B':>3} {'ours s':>9} {'1 thread s':>11} {'skfmm o1 s':>11} {'skfmm o2 s':>11} "
-        f"{'o1/ours':>8} {'o2/ours':>8} {'o1/1thr':>8}"
+        f"\n{'B':>3} {'ours s':>9} {'1 thread s':>11} {'sweep s':>9} {'skfmm o1 s':>11} "
+        f"{'skfmm o2 s':>11} {'o1/ours':>8} {'o2/ours':>8} {'o1/1thr':>8} {'o1/sweep':>9}"
     )
-    for b, a, o1, o2, one in rows:
+    for b, a, o1, o2, one, sw in rows:
         print(
-            f"{b:>3} {a:9.4f} {one:11.4f} {o1:11.4f} {o2:11.4f} {o1 / a:8.2f} {o2 / a:8.2f} "
-            f"{o1 / one:8.2f}"
+            f"{b:>3} {a:9.4f} {one:11.4f} {sw:9.4f} {o1:11.4f} {o2:11.4f} {o1 / a:8.2f} "
+            f"{o2 / a:8.2f} {o1 / one:8.2f} {o1 / sw:9.2f}"
         )
 
     sizes = (120, 240, 480) if args.quick else (120, 240, 480, 960)
@@ -151,12 +161,13 @@ def main(argv=None) -> int:
     fig.tight_layout()
     fig.savefig(out / "eikonal_scaling.png", dpi=120)
     results = {
+        "backend": auto,
         "batch": [
-            dict(B=b, ours_s=a, ours_1thread_s=one, skfmm_o1_s=o1, skfmm_o2_s=o2)
-            for b, a, o1, o2, one in rows
+            dict(B=b, ours_s=a, ours_1thread_s=one, sweep_s=sw, skfmm_o1_s=o1, skfmm_o2_s=o2)
+            for b, a, o1, o2, one, sw in rows
         ],
         "scaling": [dict(size=z, one=a, per_map_b8=e, skfmm_o1=r) for z, a, e, r in scale],
-        "accuracy": dict(reachable_identical=same, max_abs_err_m=err),
+        "accuracy": acc,
     }
     (out / "eikonal_results.json").write_text(json.dumps(results, indent=1))
     print(f"\nwrote {out / 'eikonal_scaling.png'} and {out / 'eikonal_results.json'}")

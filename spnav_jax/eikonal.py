@@ -20,10 +20,15 @@ Backends (``backend=``):
     diagonal changed nothing; the solve stops at the first sweep that changes nothing (a sweep
     without change means every cell is at the fixed point, whatever its direction). Latency
     bound: the right schedule on a CPU.
+  * ``"numba"``: the same sweeps (order, dirty boxes, stopping rule, fixed point) as a numba
+    host kernel (:mod:`spnav_jax.eikonal_numba`): one vectorised loop per anti-diagonal instead
+    of a dozen XLA kernels, ~6x scikit-fmm on one thread at 480 x 480 (bench/README.md). A host
+    function on numpy arrays: it cannot run inside your ``jit``.
   * ``"jacobi"``: every cell updated at once per iteration (~ the longest geodesic in cells
     iterations). Many cheap, fully parallel steps: the right schedule on a GPU / TPU.
   * ``"skfmm"``: scikit-fmm ``order=1`` (reference and fallback; float64 internally).
-  * ``"auto"``: ``"sweep"`` when JAX's default backend is the CPU, ``"jacobi"`` otherwise.
+  * ``"auto"``: on the CPU ``"numba"`` where numba imports, else ``"sweep"``; ``"jacobi"`` on
+    GPU / TPU.
 
 Replans: :func:`distance_sweep_warm` starts from the previous field when obstacles were only
 added since (exact: the cells nearer the goal than every newly blocked cell keep their values;
@@ -37,7 +42,8 @@ need nothing special.
 
 Batches: :func:`distance` accepts any leading batch dimensions. On the CPU the maps are split
 over the threads of the :class:`~spnav_jax.core.executor.HostExecutor` passed as ``executor``
-(none: the calling thread): XLA releases the GIL while it runs, scikit-fmm does not. Each
+(none: the calling thread): XLA and the numba kernel release the GIL while they run,
+scikit-fmm does not. ``"numba"`` solves one map at a time per thread. With ``"sweep"`` each
 thread solves its maps in groups of up to :data:`GROUP_SIZE`, interleaved along
 a trailing axis of the skewed grid, so that one sweep step updates the same diagonal of every
 map in the group: the sweep loop is bound by per-step overhead (a dozen small kernels per
@@ -53,6 +59,7 @@ access into a gather).
 from __future__ import annotations
 
 import functools
+import importlib.util
 import logging
 import math
 from typing import NamedTuple
@@ -72,11 +79,12 @@ __all__ = [
     "distance_jacobi",
     "distance_skfmm",
     "default_backend",
+    "numba_available",
 ]
 
 logger = logging.getLogger(__name__)
 
-BACKENDS = ("auto", "sweep", "jacobi", "skfmm")
+BACKENDS = ("auto", "sweep", "numba", "jacobi", "skfmm")
 _JACOBI_CHECK_EVERY = 16
 
 
@@ -93,9 +101,18 @@ class DistanceInfo(NamedTuple):
     iterations: jax.Array
 
 
+@functools.cache
+def numba_available() -> bool:
+    """Whether numba is installed here (the ``"numba"`` backend; ``"auto"`` picks it on a CPU)."""
+    return importlib.util.find_spec("numba") is not None
+
+
 def default_backend() -> str:
-    """The backend ``"auto"`` resolves to: ``"sweep"`` on a CPU, ``"jacobi"`` on GPU / TPU."""
-    return "sweep" if jax.default_backend() == "cpu" else "jacobi"
+    """The backend ``"auto"`` resolves to: on a CPU ``"numba"`` (``"sweep"`` where numba does
+    not import), ``"jacobi"`` on GPU / TPU."""
+    if jax.default_backend() != "cpu":
+        return "jacobi"
+    return "numba" if numba_available() else "sweep"
 
 
 def _godunov(a: jax.Array, b: jax.Array) -> jax.Array:
@@ -565,6 +582,38 @@ def distance_skfmm(traversable: np.ndarray, goal: np.ndarray, cell_size: float, 
     return ma.filled(ma.masked_invalid(d), np.inf).astype(np.float64)
 
 
+def _distance_numba(trav, goal, cell_size: float, max_iters, executor):
+    """``[B, H, W]`` bool maps solved by the numba kernel, split over the executor's threads.
+
+    Returns ``(dist[B, H, W] float32 numpy, DistanceInfo of numpy [B] arrays)``.
+    """
+    if not numba_available():
+        raise ImportError("eikonal backend 'numba' needs numba: pip install numba")
+    from spnav_jax import eikonal_numba  # imports numba (~0.3 s): only when used
+
+    b, h, w = trav.shape
+    iters = _default_iters(h, w, "sweep") if max_iters is None else max_iters
+    zeros = np.zeros((h, w), np.float32)
+    dist = np.empty((b, h, w), np.float32)
+    converged = np.empty(b, np.bool_)
+    sweeps = np.empty(b, np.int32)
+    scale = np.float32(cell_size)
+
+    def solve(indices):
+        for k in indices:
+            cells, converged[k], sweeps[k] = eikonal_numba.solve_cells(
+                trav[k], goal[k] & trav[k], zeros, 4 * iters
+            )
+            np.multiply(cells, scale, out=dist[k])
+
+    threads = 1 if executor is None else min(b, executor.num_threads)
+    if threads == 1:
+        solve(range(b))
+    else:  # interleaved shares: neighbouring maps of a batch are often alike in cost
+        executor.map(solve, [range(t, b, threads) for t in range(threads)])
+    return dist, DistanceInfo(converged, sweeps)
+
+
 def distance(
     traversable,
     goal,
@@ -581,7 +630,8 @@ def distance(
       traversable: ``[..., H, W]`` bool (numpy or JAX): cells the agent may occupy.
       goal: ``[..., H, W]`` bool, same shape: goal cells (only traversable ones count).
       cell_size: metres per cell, > 0.
-      backend: ``"auto"`` | ``"sweep"`` | ``"jacobi"`` | ``"skfmm"`` (see the module docstring).
+      backend: ``"auto"`` | ``"sweep"`` | ``"numba"`` | ``"jacobi"`` | ``"skfmm"`` (see the
+        module docstring).
       max_iters: iteration cap (see :func:`distance_sweep` / :func:`distance_jacobi`); ignored by
         ``"skfmm"``.
       return_info: also return a :class:`DistanceInfo` with leading shape ``[...]``.
@@ -623,9 +673,18 @@ def distance(
         info = DistanceInfo(jnp.ones(lead, jnp.bool_), jnp.zeros(lead, jnp.int32))
         return (dist, info) if return_info else dist
 
-    fn = _distance_sweep_jit if backend == "sweep" else _distance_jacobi_jit
     mi = None if max_iters is None else int(max_iters)
     on_cpu = jax.default_backend() == "cpu"
+    if backend == "numba":
+        dist, info = _distance_numba(flat_t, flat_g, cell_size, mi, executor)
+        dist = jnp.asarray(dist.reshape(trav.shape))
+        info = DistanceInfo(
+            jnp.asarray(info.converged.reshape(lead)), jnp.asarray(info.iterations.reshape(lead))
+        )
+        if not bool(jnp.all(info.converged)):
+            logger.warning("eikonal numba solve hit max_iters=%s before converging", max_iters)
+        return (dist, info) if return_info else dist
+    fn = _distance_sweep_jit if backend == "sweep" else _distance_jacobi_jit
     if backend == "jacobi" and not on_cpu:
         dist, info = _distance_jacobi_batch_jit(flat_t, flat_g, cell_size, max_iters=mi)
         dist = dist.reshape(trav.shape)

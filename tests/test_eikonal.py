@@ -28,22 +28,23 @@ def check_against_skfmm(trav, goal, dist, tol):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("backend", ["sweep", "numba"])
 @pytest.mark.parametrize("seed", [0, 7])
-def test_full_size_rooms_match_skfmm(seed):
+def test_full_size_rooms_match_skfmm(seed, backend):
     trav, goal = indoor_map(480, seed)
-    d, info = eikonal.distance(trav, goal, H, backend="sweep", return_info=True)
+    d, info = eikonal.distance(trav, goal, H, backend=backend, return_info=True)
     assert bool(info.converged)
     check_against_skfmm(trav, goal, d, 2e-4)
 
 
-@pytest.mark.parametrize("backend", ["sweep", "jacobi", "skfmm"])
+@pytest.mark.parametrize("backend", ["sweep", "numba", "jacobi", "skfmm"])
 @pytest.mark.parametrize("seed", [1, 2])
 def test_rooms_128_match_skfmm(backend, seed):
     trav, goal = indoor_map(128, seed)
     check_against_skfmm(trav, goal, eikonal.distance(trav, goal, H, backend=backend), 5e-5)
 
 
-@pytest.mark.parametrize("backend", ["sweep", "jacobi"])
+@pytest.mark.parametrize("backend", ["sweep", "numba", "jacobi"])
 @pytest.mark.parametrize("size, corridor", [(64, 2), (128, 4)])
 def test_mazes_match_skfmm(backend, size, corridor):
     trav, goal = maze_map(size, seed=size, corridor=corridor)
@@ -53,7 +54,7 @@ def test_mazes_match_skfmm(backend, size, corridor):
     check_against_skfmm(trav, goal, d, 2e-4)
 
 
-@pytest.mark.parametrize("backend", ["sweep", "jacobi"])
+@pytest.mark.parametrize("backend", ["sweep", "numba", "jacobi"])
 def test_empty_map_single_cell_goal(backend):
     trav = np.ones((96, 80), bool)  # not square on purpose
     goal = np.zeros_like(trav)
@@ -70,14 +71,15 @@ def test_empty_map_single_cell_goal(backend):
     seed=st.integers(0, 10_000),
     shape=st.sampled_from([(48, 48), (23, 41)]),  # few shapes: each one compiles the solver
     density=st.floats(0.0, 0.45),
+    backend=st.sampled_from(["sweep", "numba"]),
 )
-def test_random_maps_match_skfmm(seed, shape, density):
+def test_random_maps_match_skfmm(seed, shape, density, backend):
     h, w = shape
     rng = np.random.default_rng(seed)
     trav = rng.random((h, w)) >= density
     goal = np.zeros((h, w), bool)
     goal[rng.integers(h), rng.integers(w)] = True
-    d = eikonal.distance(trav, goal, H, backend="sweep")
+    d = eikonal.distance(trav, goal, H, backend=backend)
     if not (trav & goal).any():
         assert np.isinf(np.asarray(d)).all()
     else:
@@ -85,7 +87,7 @@ def test_random_maps_match_skfmm(seed, shape, density):
 
 
 # ----------------------------------------------------------------------------- edge cases
-@pytest.mark.parametrize("backend", ["sweep", "jacobi", "skfmm"])
+@pytest.mark.parametrize("backend", ["sweep", "numba", "jacobi", "skfmm"])
 def test_edge_cases(backend):
     dist = lambda t, g: np.asarray(eikonal.distance(t, g, H, backend=backend))  # noqa: E731
     # No traversable cell: everything +inf.
@@ -135,8 +137,7 @@ def test_info_and_iteration_cap():
     assert (np.asarray(capped)[f] >= np.asarray(full)[f] - 1e-6).all()
     _, jinfo = eikonal.distance(trav, goal, H, backend="jacobi", max_iters=16, return_info=True)
     assert not bool(jinfo.converged)
-    _, e = eikonal.distance(trav, goal, H, backend="sweep", return_info=True)
-    assert eikonal.default_backend() == "sweep"  # these tests run on the CPU
+    assert eikonal.default_backend() == "numba"  # these tests run on the CPU, with numba
 
 
 def test_source_values_offset_the_field():
@@ -234,15 +235,19 @@ def test_batched_threads_vmap_and_loop_agree():
     trav = np.stack([p[0] for p in pairs]).reshape(2, 3, 64, 64)
     goal = np.stack([p[1] for p in pairs]).reshape(2, 3, 64, 64)
     with HostExecutor(2) as ex:
-        batched, info = eikonal.distance(trav, goal, H, return_info=True, executor=ex)
+        batched, info = eikonal.distance(
+            trav, goal, H, backend="sweep", return_info=True, executor=ex
+        )
     assert batched.shape == (2, 3, 64, 64) and info.converged.shape == (2, 3)
-    one_thread = eikonal.distance(trav, goal, H)
+    one_thread = eikonal.distance(trav, goal, H, backend="sweep")
     np.testing.assert_array_equal(np.asarray(batched), np.asarray(one_thread))
     vm = jax.jit(jax.vmap(lambda t, g: eikonal.distance_sweep(t, g, H)))(
         trav.reshape(6, 64, 64), goal.reshape(6, 64, 64)
     )
     for k in range(6):
-        single = eikonal.distance(trav.reshape(6, 64, 64)[k], goal.reshape(6, 64, 64)[k], H)
+        single = eikonal.distance(
+            trav.reshape(6, 64, 64)[k], goal.reshape(6, 64, 64)[k], H, backend="sweep"
+        )
         np.testing.assert_array_equal(np.asarray(single), np.asarray(batched).reshape(6, 64, 64)[k])
         np.testing.assert_array_equal(np.asarray(single), np.asarray(vm[k]))
     jac = jax.jit(jax.vmap(lambda t, g: eikonal.distance_jacobi(t, g, H)))(
@@ -264,17 +269,18 @@ def test_interleaved_groups_equal_single_solves():
     room_t, room_g = indoor_map(64, 7)
     trav = np.stack([maze_t, room_t, room_t, np.zeros_like(room_t), room_t])
     goal = np.stack([maze_g, room_g, np.zeros_like(room_g), room_g, np.roll(room_g, 9, 0)])
-    singles = [eikonal.distance(t, g, H, return_info=True) for t, g in zip(trav, goal, strict=True)]
+    sweep = dict(backend="sweep", return_info=True)
+    singles = [eikonal.distance(t, g, H, **sweep) for t, g in zip(trav, goal, strict=True)]
     for threads in (1, 2):
         assert eikonal.group_size(64, 64) == eikonal.GROUP_SIZE
         with HostExecutor(threads) as ex:
-            d, info = eikonal.distance(trav, goal, H, executor=ex, return_info=True)
+            d, info = eikonal.distance(trav, goal, H, executor=ex, **sweep)
         for k, (sd, si) in enumerate(singles):
             np.testing.assert_array_equal(np.asarray(d[k]), np.asarray(sd))
             assert bool(info.converged[k]) and int(info.iterations[k]) >= int(si.iterations)
     assert np.isinf(np.asarray(d[2])).all() and np.isinf(np.asarray(d[3])).all()
     # The cap applies to the group: the maze needs more than one iteration, so all report it.
-    _, capped = eikonal.distance(trav[:4], goal[:4], H, max_iters=1, return_info=True)
+    _, capped = eikonal.distance(trav[:4], goal[:4], H, max_iters=1, **sweep)
     assert not bool(np.any(np.asarray(capped.converged)))
     # Large maps fall back to one map per loop (the group would not fit the caches).
     assert eikonal.group_size(960, 960) == 1
@@ -283,10 +289,10 @@ def test_interleaved_groups_equal_single_solves():
 def test_no_recompilation_between_calls():
     t1, g1 = indoor_map(64, 11)
     t2, g2 = indoor_map(64, 12)
-    eikonal.distance(t1, g1, H)
+    eikonal.distance(t1, g1, H, backend="sweep")
     n = eikonal._distance_sweep_jit._cache_size()
-    eikonal.distance(t2, g2, 0.1)  # other values, other cell size: same compiled solver
-    eikonal.distance(np.stack([t1, t2]), np.stack([g1, g2]), H)
+    eikonal.distance(t2, g2, 0.1, backend="sweep")  # other values and cell size: same solver
+    eikonal.distance(np.stack([t1, t2]), np.stack([g1, g2]), H, backend="sweep")
     assert eikonal._distance_sweep_jit._cache_size() == n
 
 
@@ -320,3 +326,52 @@ def test_jacobi_converged_flag_is_right_on_small_and_narrow_maps(shape, caplog):
     if max(shape) > 20:
         _, capped = eikonal.distance(trav, goal, H, backend="jacobi", max_iters=1, return_info=True)
         assert not bool(capped.converged)
+
+
+# ----------------------------------------------------------------------------- numba kernel
+def test_numba_kernel_is_the_jax_sweep():
+    """The same sweeps in the same order: the same fixed point (to float32 rounding: XLA may
+    fuse a multiply-add) and the same sweep count, on mazes and room maps."""
+    for trav, goal in (maze_map(64, seed=5, corridor=2), indoor_map(128, 7), indoor_map(96, 8)):
+        want, winfo = eikonal.distance(trav, goal, H, backend="sweep", return_info=True)
+        got, ginfo = eikonal.distance(trav, goal, H, backend="numba", return_info=True)
+        want, got = np.asarray(want), np.asarray(got)
+        np.testing.assert_array_equal(np.isfinite(got), np.isfinite(want))
+        fin = np.isfinite(want)
+        np.testing.assert_allclose(got[fin], want[fin], rtol=2e-6, atol=1e-6)
+        assert int(ginfo.iterations) == int(winfo.iterations)
+        assert bool(ginfo.converged)
+
+
+def test_numba_batches_threads_and_the_iteration_cap():
+    maze_t, maze_g = maze_map(64, seed=5, corridor=2)
+    room_t, room_g = indoor_map(64, 7)
+    trav = np.stack([maze_t, room_t, room_t, np.zeros_like(room_t), room_t]).reshape(5, 64, 64)
+    goal = np.stack([maze_g, room_g, np.zeros_like(room_g), room_g, np.roll(room_g, 9, 0)])
+    singles = [eikonal.distance(t, g, H, backend="numba") for t, g in zip(trav, goal, strict=True)]
+    with HostExecutor(2) as ex:
+        d, info = eikonal.distance(trav, goal, H, backend="numba", executor=ex, return_info=True)
+    assert d.dtype == jnp.float32 and d.shape == (5, 64, 64) and info.converged.shape == (5,)
+    for k in range(5):
+        np.testing.assert_array_equal(np.asarray(d[k]), np.asarray(singles[k]))
+    assert np.isinf(np.asarray(d[2])).all() and np.isinf(np.asarray(d[3])).all()
+    assert int(info.iterations[2]) == 0 and bool(info.converged[2])
+    full = np.asarray(d[0])
+    capped, cinfo = eikonal.distance(
+        maze_t, maze_g, H, backend="numba", max_iters=1, return_info=True
+    )
+    assert not bool(cinfo.converged) and int(cinfo.iterations) == 4
+    f = np.isfinite(full)
+    assert (np.asarray(capped)[f] >= full[f] - 1e-6).all()
+
+
+def test_auto_keeps_the_jax_sweep_without_numba(monkeypatch):
+    monkeypatch.setattr(eikonal, "numba_available", lambda: False)
+    assert eikonal.default_backend() == "sweep"
+    trav, goal = indoor_map(64, 3)
+    np.testing.assert_array_equal(
+        np.asarray(eikonal.distance(trav, goal, H)),
+        np.asarray(eikonal.distance(trav, goal, H, backend="sweep")),
+    )
+    with pytest.raises(ImportError, match="numba"):
+        eikonal.distance(trav, goal, H, backend="numba")
