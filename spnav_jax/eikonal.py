@@ -77,6 +77,7 @@ __all__ = [
     "distance_sweep",
     "distance_sweep_warm",
     "distance_jacobi",
+    "distance_numba",
     "distance_skfmm",
     "default_backend",
     "numba_available",
@@ -426,6 +427,69 @@ def _sweep_solve(trav, goal, init, active, cell_size, max_iters, return_info):
     return dist
 
 
+def _numba_host(trav, goal, init, cell, max_sweeps):
+    """The numba kernel on ``[..., H, W]`` maps, one after another (the host side of
+    :func:`distance_numba` and of ``distance(backend="numba")``): ``(dist, converged,
+    sweeps)`` as numpy, ``init`` in cells, ``cell`` metres per cell (scalar or ``[...]``)."""
+    from spnav_jax import eikonal_numba
+
+    trav, goal, init = np.asarray(trav), np.asarray(goal), np.asarray(init, np.float32)
+    lead, (h, w) = trav.shape[:-2], trav.shape[-2:]
+    t, g, v = (np.reshape(x, (-1, h, w)) for x in (trav, goal, init))
+    cell = np.broadcast_to(np.asarray(cell, np.float32), lead).reshape(-1)
+    dist = np.empty(t.shape, np.float32)
+    converged = np.empty(t.shape[0], np.bool_)
+    sweeps = np.empty(t.shape[0], np.int32)
+    for k in range(t.shape[0]):
+        cells, converged[k], sweeps[k] = eikonal_numba.solve_cells(
+            t[k], g[k] & t[k], v[k], max_sweeps
+        )
+        np.multiply(cells, cell[k], out=dist[k])
+    return dist.reshape(trav.shape), converged.reshape(lead), sweeps.reshape(lead)
+
+
+def distance_numba(
+    traversable: jax.Array,
+    goal: jax.Array,
+    cell_size,
+    max_iters: int | None = None,
+    return_info: bool = False,
+    source_values: jax.Array | None = None,
+):
+    """:func:`distance_sweep` computed by the numba kernel, callable inside your ``jit``.
+
+    Same arguments and result as :func:`distance_sweep` (the same fixed point, to float32
+    rounding). The solve runs on the host through ``jax.pure_callback`` (so only where the
+    arrays live on the CPU, and not under ``grad``); under ``jax.vmap`` one callback solves the
+    whole batch, map after map, on the calling thread.
+    """
+    if not numba_available():
+        raise ImportError("eikonal backend 'numba' needs numba: pip install numba")
+    trav, goal, init = _check_single(traversable, goal, source_values, cell_size)
+    h, w = trav.shape
+    iters = _default_iters(h, w, "sweep") if max_iters is None else int(max_iters)
+    if iters < 1:
+        raise ValueError(f"max_iters must be >= 1, got {max_iters}")
+    cell = jnp.asarray(cell_size, jnp.float32)
+    out = (
+        jax.ShapeDtypeStruct((h, w), jnp.float32),
+        jax.ShapeDtypeStruct((), jnp.bool_),
+        jax.ShapeDtypeStruct((), jnp.int32),
+    )
+    dist, converged, sweeps = jax.pure_callback(
+        functools.partial(_numba_host, max_sweeps=4 * iters),
+        out,
+        trav,
+        goal,
+        init,
+        cell,
+        vmap_method="broadcast_all",
+    )
+    if return_info:
+        return dist, DistanceInfo(converged, sweeps)
+    return dist
+
+
 def _warm_inputs(trav, src, init, prev_cells, prev_trav):
     """A warm start's sources, their values and the first sweep's cells (cell units).
 
@@ -589,28 +653,24 @@ def _distance_numba(trav, goal, cell_size: float, max_iters, executor):
     """
     if not numba_available():
         raise ImportError("eikonal backend 'numba' needs numba: pip install numba")
-    from spnav_jax import eikonal_numba  # imports numba (~0.3 s): only when used
-
     b, h, w = trav.shape
     iters = _default_iters(h, w, "sweep") if max_iters is None else max_iters
     zeros = np.zeros((h, w), np.float32)
-    dist = np.empty((b, h, w), np.float32)
-    converged = np.empty(b, np.bool_)
-    sweeps = np.empty(b, np.int32)
-    scale = np.float32(cell_size)
 
-    def solve(indices):
-        for k in indices:
-            cells, converged[k], sweeps[k] = eikonal_numba.solve_cells(
-                trav[k], goal[k] & trav[k], zeros, 4 * iters
-            )
-            np.multiply(cells, scale, out=dist[k])
+    def solve(idx: np.ndarray):
+        init = np.broadcast_to(zeros, (len(idx), h, w))
+        return _numba_host(trav[idx], goal[idx], init, cell_size, 4 * iters)
 
     threads = 1 if executor is None else min(b, executor.num_threads)
     if threads == 1:
-        solve(range(b))
-    else:  # interleaved shares: neighbouring maps of a batch are often alike in cost
-        executor.map(solve, [range(t, b, threads) for t in range(threads)])
+        dist, converged, sweeps = solve(np.arange(b))
+        return dist, DistanceInfo(converged, sweeps)
+    # Interleaved shares: neighbouring maps of a batch are often alike in cost.
+    shares = [np.arange(t, b, threads) for t in range(threads)]
+    dist = np.empty((b, h, w), np.float32)
+    converged, sweeps = np.empty(b, np.bool_), np.empty(b, np.int32)
+    for idx, part in zip(shares, executor.map(solve, shares), strict=True):
+        dist[idx], converged[idx], sweeps[idx] = part
     return dist, DistanceInfo(converged, sweeps)
 
 

@@ -29,7 +29,9 @@ One step, for one episode (vmap / lax.map it for a batch, see :func:`plan_batch`
    reachable free cell that minimises (snap_weight * distance to the goal point + path length):
    with the default weight that is, up to a detour of snap_weight metres per metre gained, the
    reachable cell nearest the goal *point* (not the one nearest the agent).
-4. Distance field (:func:`spnav_jax.eikonal.distance_sweep`, scikit-fmm's order-1 scheme). When
+4. Distance field (scikit-fmm's order-1 scheme: on a CPU the numba kernel through a callback,
+   :func:`spnav_jax.eikonal.distance_numba`, else :func:`spnav_jax.eikonal.distance_sweep`;
+   ``PlannerConfig.eikonal``). When
    the traversable grid and the goal are the same as at the previous step (a turn in place, a
    move through open space), the previous field is reused: a new solve would return it exactly
    (``PlannerConfig.reuse_field``; ``PlanInfo.reused`` says when).
@@ -77,7 +79,7 @@ from jax.typing import ArrayLike
 from spnav_jax import mapping
 from spnav_jax.camera import DEFAULT_MAX_DEPTH_M, Camera, depth_to_points
 from spnav_jax.core.actions import DONE, MOVE_AHEAD, ROTATE_LEFT, ROTATE_RIGHT
-from spnav_jax.eikonal import distance_sweep
+from spnav_jax.eikonal import distance_numba, distance_sweep, numba_available
 from spnav_jax.geometry import Grid, Pose2D, ego_to_world, world_to_ego, wrap_angle
 
 __all__ = [
@@ -155,6 +157,12 @@ class PlannerConfig:
       downsample: plan on a grid this many times coarser than the map (must divide its size).
       unknown_is_free: treat unexplored cells as traversable (the optimistic ObjectNav rule).
       max_iters: eikonal iteration cap (None: the solver's default).
+      eikonal: the distance solver: ``"numba"`` (:func:`~spnav_jax.eikonal.distance_numba`,
+        the host kernel through a callback; CPU only), ``"sweep"`` (pure JAX,
+        :func:`~spnav_jax.eikonal.distance_sweep`: no callback, any device) or ``"auto"`` (the
+        default: numba on a CPU where it imports, else the sweep). Both solve the same fixed
+        point (equal to float32 rounding); on 256 test episodes they took the same actions in
+        every episode and numba evaluated 1.38x faster (bench/bench_planner_eikonal.py).
       reuse_field: when this step's traversable grid and goal equal the previous step's, reuse
         the previous distance field instead of solving again (it is the same field: the solve
         is deterministic). It costs ``P x P`` bytes of grid and a float32 field per episode in
@@ -180,6 +188,7 @@ class PlannerConfig:
     downsample: int = 1
     unknown_is_free: bool = True
     max_iters: int | None = None
+    eikonal: str = "auto"
     reuse_field: bool = True
 
     def __post_init__(self) -> None:
@@ -209,6 +218,8 @@ class PlannerConfig:
             raise ValueError(f"fallback_radius_m must be None or finite and >= 0, got {fb}")
         if not (self.snap_weight >= 1 and math.isfinite(self.snap_weight)):
             raise ValueError(f"snap_weight must be finite and >= 1, got {self.snap_weight}")
+        if self.eikonal not in ("auto", "sweep", "numba"):
+            raise ValueError(f"eikonal must be 'auto', 'sweep' or 'numba', got {self.eikonal!r}")
         if int(self.stall_steps) != self.stall_steps or self.stall_steps < 1:
             raise ValueError(f"stall_steps must be a positive integer, got {self.stall_steps}")
         if int(self.downsample) != self.downsample or self.downsample < 1:
@@ -530,11 +541,19 @@ def _sources(
     return _Sources(trav, sources, offsets, goal_free)
 
 
+def _solver(eikonal: str):
+    """The distance solver ``PlannerConfig.eikonal`` names (``"auto"`` resolved at trace time)."""
+    if eikonal == "auto":
+        on_cpu = jax.default_backend() == "cpu"
+        eikonal = "numba" if on_cpu and numba_available() else "sweep"
+    return distance_numba if eikonal == "numba" else distance_sweep
+
+
 def _field(
     trav: jax.Array, sources: jax.Array, offsets: jax.Array, config: PlannerConfig
 ) -> tuple[jax.Array, jax.Array]:
     """Step 4: ``(field [P, P], converged)``."""
-    field, dinfo = distance_sweep(
+    field, dinfo = _solver(config.eikonal)(
         trav, sources, config.plan_resolution, config.max_iters, True, source_values=offsets
     )
     return field, dinfo.converged
@@ -846,8 +865,9 @@ def plan_batch(
 ) -> tuple[jax.Array, PlannerState, PlanInfo]:
     """:func:`plan_step` for B episodes (every leaf with a leading ``[B]`` axis), one jit.
 
-    The main distance solves run as one vmapped :func:`~spnav_jax.eikonal.distance_sweep`,
-    which solves the batch in interleaved groups of maps (``eikonal.GROUP_SIZE``); the rest of
+    The main distance solves run as one vmapped solve: one host callback for the batch with the
+    numba kernel (``PlannerConfig.eikonal``), or with the JAX sweep interleaved groups of maps
+    (``eikonal.GROUP_SIZE``); the rest of
     the step (collisions, traversable, sources) is vmapped, and the per-episode fallback
     replans and the action rule run as a ``lax.map``, so that a fallback's ``lax.cond`` only
     costs the episodes that take it (under ``vmap`` both branches would run). Returns

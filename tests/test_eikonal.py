@@ -375,3 +375,31 @@ def test_auto_keeps_the_jax_sweep_without_numba(monkeypatch):
     )
     with pytest.raises(ImportError, match="numba"):
         eikonal.distance(trav, goal, H, backend="numba")
+
+
+def test_distance_numba_under_jit_and_vmap_is_distance_sweep():
+    """The callback form (what PlannerConfig(eikonal="numba") calls): a batched, offset,
+    traced-cell-size solve gives distance_sweep's fields and info."""
+    pairs = [indoor_map(64, s) for s in (3, 4, 5)]
+    trav = np.stack([p[0] for p in pairs])
+    goal = np.stack([p[1] for p in pairs])
+    values = np.stack([np.zeros((64, 64)), np.full((64, 64), 0.7), np.zeros((64, 64))])
+
+    def both(solver):
+        f = jax.jit(
+            jax.vmap(lambda t, g, v, c: solver(t, g, c, None, True, v), in_axes=(0, 0, 0, None))
+        )
+        return f(trav, goal, jnp.asarray(values, jnp.float32), jnp.float32(H))
+
+    (want, winfo), (got, ginfo) = both(eikonal.distance_sweep), both(eikonal.distance_numba)
+    want, got = np.asarray(want), np.asarray(got)
+    np.testing.assert_array_equal(np.isfinite(got), np.isfinite(want))
+    fin = np.isfinite(want)
+    np.testing.assert_allclose(got[fin], want[fin], rtol=2e-6, atol=1e-6)
+    # (a vmapped sweep reports its interleaved group's count; the kernel each map's own)
+    singles = [int(eikonal.distance(t, g, H, return_info=True)[1].iterations) for t, g in pairs]
+    assert np.asarray(ginfo.iterations).tolist() == singles
+    assert (np.asarray(ginfo.iterations) <= np.asarray(winfo.iterations)).all()
+    assert bool(np.all(np.asarray(ginfo.converged)))
+    with pytest.raises(ValueError, match="max_iters"):
+        eikonal.distance_numba(trav[0], goal[0], H, max_iters=0)

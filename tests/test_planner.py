@@ -335,7 +335,7 @@ def test_batched_equals_looped_and_no_recompilation():
     assert pl.plan_step_jit._cache_size() == n_step
 
 
-def test_batch_with_fallback_lanes_equals_looped():
+def _fallback_lanes():
     """Five lanes (not a multiple of the eikonal group): the narrow-door lane needs the fallback
     radius, the sealed-corridor lane the collision-layer reset, one goal is invalid."""
     door = map_state_from_occupancy(walls((46, 50, 0, 45), (46, 50, 51, SIZE)))
@@ -360,6 +360,11 @@ def test_batch_with_fallback_lanes_equals_looped():
             for x, z, v in (ln[3] for ln in lanes)
         ]
     )
+    return lanes, states, ms, poses, goals
+
+
+def test_batch_with_fallback_lanes_equals_looped():
+    lanes, states, ms, poses, goals = _fallback_lanes()
     acts, new_states, infos = pl.plan_batch(states, ms, poses, goals, CFG)
     for i, (lane_state, m, pose, (x, z, v)) in enumerate(lanes):
         g = pl.GoalPoint(jnp.float32(x), jnp.float32(z), jnp.bool_(v), jnp.int32(0))
@@ -381,6 +386,35 @@ def test_batch_with_fallback_lanes_equals_looped():
         assert int(a) == int(acts2[i]) and bool(info.reused) == bool(infos2.reused[i])
         np.testing.assert_array_equal(float(info.geodesic_m), float(infos2.geodesic_m[i]))
         np.testing.assert_array_equal(np.asarray(st.field), np.asarray(states2.field[i]))
+
+
+def test_numba_eikonal_plans_as_the_jax_sweep():
+    """PlannerConfig(eikonal="numba") (what "auto" is here): the host kernel through a
+    callback, in the main solves and the fallback replans, gives the sweep's actions, statuses
+    and fields (float32)."""
+    numba_cfg = dataclasses.replace(CFG, eikonal="numba")
+    sweep_cfg = dataclasses.replace(CFG, eikonal="sweep")
+    assert pl._solver(CFG.eikonal) is pl.distance_numba  # "auto" on this CPU, with numba
+    lanes, states, ms, poses, goals = _fallback_lanes()
+    want = pl.plan_batch(states, ms, poses, goals, sweep_cfg)
+    got = pl.plan_batch(states, ms, poses, goals, numba_cfg)
+    np.testing.assert_array_equal(np.asarray(want[0]), np.asarray(got[0]))
+    np.testing.assert_array_equal(np.asarray(want[2].status), np.asarray(got[2].status))
+    np.testing.assert_allclose(
+        np.asarray(want[2].geodesic_m), np.asarray(got[2].geodesic_m), rtol=1e-5
+    )
+    fin = np.isfinite(np.asarray(want[1].field))
+    np.testing.assert_array_equal(np.isfinite(np.asarray(got[1].field)), fin)
+    np.testing.assert_allclose(
+        np.asarray(got[1].field)[fin], np.asarray(want[1].field)[fin], rtol=1e-5, atol=1e-6
+    )
+    one = lambda t, i: jax.tree.map(lambda x: x[i], t)  # noqa: E731
+    a, _, info = pl.plan_step_jit(
+        one(states, 0), one(ms, 0), one(poses, 0), one(goals, 0), numba_cfg
+    )
+    assert int(a) == int(want[0][0]) and int(info.status) == int(want[2].status[0])
+    with pytest.raises(ValueError, match="eikonal"):
+        pl.PlannerConfig(map=MAPCFG, eikonal="fmm")
 
 
 def test_field_reuse_is_exact_and_only_when_nothing_changed():
