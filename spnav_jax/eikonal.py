@@ -353,6 +353,14 @@ def _default_iters(h: int, w: int, backend: str) -> int:
     return h + w if backend == "sweep" else h * w
 
 
+def _iters(h: int, w: int, backend: str, max_iters: int | None) -> int:
+    """The iteration cap: ``max_iters`` (ValueError below 1) or :func:`_default_iters`."""
+    iters = _default_iters(h, w, backend) if max_iters is None else int(max_iters)
+    if iters < 1:
+        raise ValueError(f"max_iters must be >= 1, got {max_iters}")
+    return iters
+
+
 def _check_single(trav, goal, source_values, cell_size):
     """Validate one map's inputs; returns bool trav / goal and the initial values in cells."""
     trav = jnp.asarray(trav)
@@ -403,9 +411,7 @@ def distance_sweep(
 def _sweep_solve(trav, goal, init, active, cell_size, max_iters, return_info):
     """:func:`distance_sweep` after its checks, with the first sweep's ``active`` cells."""
     h, w = trav.shape
-    iters = _default_iters(h, w, "sweep") if max_iters is None else int(max_iters)
-    if iters < 1:
-        raise ValueError(f"max_iters must be >= 1, got {max_iters}")
+    iters = _iters(h, w, "sweep", max_iters)
     max_sweeps = 4 * iters
 
     @jax.custom_batching.custom_vmap
@@ -467,9 +473,7 @@ def distance_numba(
         raise ImportError("eikonal backend 'numba' needs numba: pip install numba")
     trav, goal, init = _check_single(traversable, goal, source_values, cell_size)
     h, w = trav.shape
-    iters = _default_iters(h, w, "sweep") if max_iters is None else int(max_iters)
-    if iters < 1:
-        raise ValueError(f"max_iters must be >= 1, got {max_iters}")
+    iters = _iters(h, w, "sweep", max_iters)
     cell = jnp.asarray(cell_size, jnp.float32)
     out = (
         jax.ShapeDtypeStruct((h, w), jnp.float32),
@@ -595,9 +599,7 @@ def distance_jacobi(
     """
     trav, goal, init = _check_single(traversable, goal, source_values, cell_size)
     h, w = trav.shape
-    iters = _default_iters(h, w, "jacobi") if max_iters is None else int(max_iters)
-    if iters < 1:
-        raise ValueError(f"max_iters must be >= 1, got {max_iters}")
+    iters = _iters(h, w, "jacobi", max_iters)
     cells, converged, steps = _jacobi_cells(trav, goal, init, iters)
     dist = cells * jnp.asarray(cell_size, jnp.float32)
     if return_info:
@@ -613,7 +615,7 @@ _distance_jacobi_jit = jax.jit(distance_jacobi, static_argnames=("max_iters", "r
 def _sweep_group_jit(trav, goal, cell_size, max_iters=None):
     """``[M, H, W]`` maps solved interleaved in one sweep loop (the CPU batch path)."""
     h, w = trav.shape[-2:]
-    iters = _default_iters(h, w, "sweep") if max_iters is None else int(max_iters)
+    iters = _iters(h, w, "sweep", max_iters)
     init = jnp.zeros(trav.shape, jnp.float32)
     cells, converged, sweeps = _sweep_cells(trav, goal, init, 4 * iters)
     m = trav.shape[0]
@@ -654,7 +656,7 @@ def _distance_numba(trav, goal, cell_size: float, max_iters, executor):
     if not numba_available():
         raise ImportError("eikonal backend 'numba' needs numba: pip install numba")
     b, h, w = trav.shape
-    iters = _default_iters(h, w, "sweep") if max_iters is None else max_iters
+    iters = _iters(h, w, "sweep", max_iters)
     zeros = np.zeros((h, w), np.float32)
 
     def solve(idx: np.ndarray):
