@@ -7,9 +7,11 @@ holds (bench/README.md, "What a sweep step costs"); here a 480-cell row costs ~0
 The arithmetic, the order of the updates (Gauss-Seidel along anti-diagonals, two skewed layouts,
 sweeps A+ A- B+ B-), the dirty boxes and the stopping rule are those of
 :func:`spnav_jax.eikonal._sweep_cells`, so the fixed point is the same (equal to float32
-rounding: XLA may contract a multiply-add that numba does not). It is a host function: call it
-on numpy arrays outside ``jit`` (``eikonal.distance(backend="numba")``); inside your own ``jit``
-use ``distance_sweep``. The kernel releases the GIL, so ``distance`` runs it on the threads of a
+rounding: XLA may contract a multiply-add that numba does not), except that the layouts are
+both kept current instead of copied across at every change of layout. It is a host function on
+numpy arrays: ``eikonal.distance(backend="numba")`` calls it, and inside a ``jit``
+``eikonal.distance_numba`` does through ``jax.pure_callback`` (the planner's default on a CPU).
+The kernel releases the GIL, so ``distance`` runs it on the threads of a
 :class:`~spnav_jax.core.executor.HostExecutor`.
 
 numba compiles the kernel on first use (~7 s here) and caches it on disk (``__pycache__`` next to
