@@ -255,6 +255,18 @@ def run_reference(
 
 
 # -- the benchmark -----------------------------------------------------------------------------
+def bench_episodes(data: str | None, n: int) -> list:
+    """The episodes of the dataset at ``data``, or ``n`` freshly generated test episodes in 8
+    scenes (seed 11: the same in every bench that uses this)."""
+    if data:
+        return load_episodes(data)
+    tmp = Path(tempfile.mkdtemp(prefix="bench-eval-"))
+    G.generate(
+        G.GenerationConfig(split="test", scenes=8, episodes=n, qa=0, seed=11), tmp, workers=2
+    )
+    return load_episodes(tmp)
+
+
 def _gt_reasoner(episodes):
     table = {e.instruction: e.goal_description() for e in episodes}
     return lambda instruction, categories=None: table[instruction]
@@ -275,15 +287,7 @@ def main() -> None:
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    if args.data:
-        episodes = load_episodes(args.data)
-    else:
-        tmp = Path(tempfile.mkdtemp(prefix="bench-eval-"))
-        n = max(args.episodes, args.ref_episodes or 0)
-        G.generate(
-            G.GenerationConfig(split="test", scenes=8, episodes=n, qa=0, seed=11), tmp, workers=2
-        )
-        episodes = load_episodes(tmp)
+    episodes = bench_episodes(args.data, max(args.episodes, args.ref_episodes or 0))
     eps = episodes[: args.episodes]
     ref_eps = episodes[: args.ref_episodes or args.episodes]
     spec = agents.agent_spec("spnav")

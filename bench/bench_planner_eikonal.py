@@ -19,7 +19,6 @@ import dataclasses
 import json
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -29,9 +28,7 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 
-from bench.bench_eval import _gt_reasoner  # noqa: E402
-from spnav_jax.data import generate as G  # noqa: E402
-from spnav_jax.data.io import load_episodes  # noqa: E402
+from bench.bench_eval import _gt_reasoner, bench_episodes  # noqa: E402
 from spnav_jax.eval import agents, pointers  # noqa: E402
 from spnav_jax.eval.runner import RunConfig, map_config, run_episodes  # noqa: E402
 from spnav_jax.planner import PlannerConfig  # noqa: E402
@@ -56,19 +53,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    if args.data:
-        episodes = load_episodes(args.data)
-    else:
-        tmp = Path(tempfile.mkdtemp(prefix="bench-planner-eikonal-"))
-        G.generate(
-            G.GenerationConfig(split="test", scenes=8, episodes=args.episodes, qa=0, seed=11),
-            tmp,
-            workers=2,
-        )
-        episodes = load_episodes(tmp)
-    eps = episodes[: args.episodes]
+    eps = bench_episodes(args.data, args.episodes)[: args.episodes]
     cfg = RunConfig(batch_size=args.batch)
-    gt = _gt_reasoner(episodes)
+    gt = _gt_reasoner(eps)
     specs = {k: spec_with(k, cfg) for k in ("sweep", "numba")}
     results, best = {}, {k: float("inf") for k in specs}
     for spec in specs.values():  # compile every compaction bucket the timed runs use

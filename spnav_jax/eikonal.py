@@ -23,7 +23,8 @@ Backends (``backend=``):
   * ``"numba"``: the same sweeps (order, dirty boxes, stopping rule, fixed point) as a numba
     host kernel (:mod:`spnav_jax.eikonal_numba`): one vectorised loop per anti-diagonal instead
     of a dozen XLA kernels, ~6x scikit-fmm on one thread at 480 x 480 (bench/README.md). A host
-    function on numpy arrays: it cannot run inside your ``jit``.
+    function on numpy arrays; inside your ``jit``, :func:`distance_numba` calls it through
+    ``jax.pure_callback`` (CPU only).
   * ``"jacobi"``: every cell updated at once per iteration (~ the longest geodesic in cells
     iterations). Many cheap, fully parallel steps: the right schedule on a GPU / TPU.
   * ``"skfmm"``: scikit-fmm ``order=1`` (reference and fallback; float64 internally).

@@ -38,16 +38,18 @@ TILE = 16
 
 
 @njit
-def skew_both(u, fill):
-    """``[H, W]`` -> its layouts A and B, each ``[H + W + 1, H + 2]``, the rest ``fill``."""
-    h, w = u.shape
-    a = np.full((h + w + 1, h + 2), fill, dtype=u.dtype)
-    b = np.full((h + w + 1, h + 2), fill, dtype=u.dtype)
+def skew_caps(trav):
+    """``[H, W]`` bool -> its layouts A and B, each ``[H + W + 1, H + 2]`` float32: 0 at the
+    traversable cells, +inf elsewhere (padding included)."""
+    h, w = trav.shape
+    inf = np.float32(np.inf)
+    a = np.full((h + w + 1, h + 2), inf, dtype=np.float32)
+    b = np.full((h + w + 1, h + 2), inf, dtype=np.float32)
     for i0 in range(0, h, TILE):
         i1 = min(i0 + TILE, h)
         for j in range(w):
             for i in range(i0, i1):
-                v = u[i, j]
+                v = np.float32(0.0) if trav[i, j] else inf
                 a[i + j + 1, i + 1] = v
                 b[i + w - j, i + 1] = v
     return a, b
@@ -154,8 +156,7 @@ def solve(trav, src, init, max_sweeps):
             if src[i, j]:
                 fields[0][i + j + 1, i + 1] = init[i, j]
                 fields[1][i + w - j, i + 1] = init[i, j]
-    blocked = np.where(trav, np.float32(0.0), np.float32(np.inf)).astype(np.float32)
-    caps = skew_both(blocked, np.float32(np.inf))
+    caps = skew_caps(trav)
     out = np.empty(h + 2, np.float32)
     cols = np.zeros(h + 2, np.int32)
     n = 0

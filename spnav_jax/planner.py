@@ -79,7 +79,7 @@ from jax.typing import ArrayLike
 from spnav_jax import mapping
 from spnav_jax.camera import DEFAULT_MAX_DEPTH_M, Camera, depth_to_points
 from spnav_jax.core.actions import DONE, MOVE_AHEAD, ROTATE_LEFT, ROTATE_RIGHT
-from spnav_jax.eikonal import distance_numba, distance_sweep, numba_available
+from spnav_jax.eikonal import default_backend, distance_numba, distance_sweep
 from spnav_jax.geometry import Grid, Pose2D, ego_to_world, world_to_ego, wrap_angle
 
 __all__ = [
@@ -542,10 +542,10 @@ def _sources(
 
 
 def _solver(eikonal: str):
-    """The distance solver ``PlannerConfig.eikonal`` names (``"auto"`` resolved at trace time)."""
+    """The distance solver ``PlannerConfig.eikonal`` names (``"auto"`` resolved at trace time:
+    numba where ``eikonal.distance`` would pick it, else the JAX sweep, also on GPU / TPU)."""
     if eikonal == "auto":
-        on_cpu = jax.default_backend() == "cpu"
-        eikonal = "numba" if on_cpu and numba_available() else "sweep"
+        eikonal = "numba" if default_backend() == "numba" else "sweep"
     return distance_numba if eikonal == "numba" else distance_sweep
 
 
